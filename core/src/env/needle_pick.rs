@@ -1,0 +1,88 @@
+//! NeedlePick (SurRoL `needle_pick.py`): lift a 40 mm semicircular needle from a tray pad to
+//! a goal in the air. Achieved goal: the needle's arc midpoint (waypoint link 1).
+
+use glam::Vec3;
+use rapier3d::prelude::*;
+
+use super::gripper::{Psm, RotMode};
+use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene};
+use super::tray;
+use crate::seed::Rng32;
+
+/// Needle arc radius (0.02 m real) and wire radius (1.2 mm thick).
+pub const NEEDLE_RADIUS: f32 = 0.1;
+pub const WIRE_RADIUS: f32 = 0.003;
+pub const NEEDLE_MASS: f32 = 0.01;
+/// Capsules along the arc.
+const ARC_SEGMENTS: usize = 12;
+
+/// Single-arm workspace (x, y, z), scaled, tip offset included.
+pub fn workspace() -> (Vec3, Vec3) {
+    (Vec3::new(2.5, -0.25, 3.426), Vec3::new(3.0, 0.25, 3.776))
+}
+
+/// The semicircle in the body's xy plane, centred on the body origin, bulging to -x (so that
+/// link 1, the arc midpoint, is at (-r, 0, 0) as in the URDF).
+pub fn needle_collider() -> ColliderBuilder {
+    let point = |k: usize| {
+        let phi = core::f32::consts::FRAC_PI_2
+            + core::f32::consts::PI * k as f32 / ARC_SEGMENTS as f32;
+        Vec3::new(NEEDLE_RADIUS * libm::cosf(phi), NEEDLE_RADIUS * libm::sinf(phi), 0.0)
+    };
+    let parts = (0..ARC_SEGMENTS)
+        .map(|k| {
+            let (a, b) = (point(k), point(k + 1));
+            (Pose::IDENTITY, SharedShape::capsule(a, b, WIRE_RADIUS))
+        })
+        .collect();
+    ColliderBuilder::compound(parts)
+}
+
+/// Needle waypoint link i of the URDF (0..=5), in the body frame.
+pub fn needle_link(i: usize) -> Pose {
+    let s = super::SCALING;
+    let (x, y, yaw_deg) = match i {
+        1 => (-0.02, 0.0, 0.0),
+        2 => (-0.01414, -0.01414, 45.0),
+        3 => (-0.01414, 0.01414, -45.0),
+        4 => (-0.01, -0.01732, 60.0),
+        5 => (-0.01, 0.01732, -60.0),
+        _ => (0.0, 0.0, 0.0),
+    };
+    yaw_pose(Vec3::new(x * s, y * s, 0.0), (yaw_deg as f32).to_radians())
+}
+
+pub fn build(rng: &mut Rng32) -> Scene {
+    let mut world = new_world();
+    let pad_top = tray::build(&mut world, true);
+    // SurRoL's offsets here are not multiplied by SCALING (±1 cm real).
+    let x = 2.75 + rng.uniform(-0.05, 0.05);
+    let y = rng.uniform(-0.05, 0.05);
+    let yaw = rng.uniform(-core::f32::consts::FRAC_PI_2, core::f32::consts::FRAC_PI_2);
+    let pose = yaw_pose(Vec3::new(x, y, pad_top + WIRE_RADIUS), yaw);
+    let (object, object_collider) = dynamic_body(&mut world, pose, needle_collider(), NEEDLE_MASS);
+    let goal = Vec3::new(2.75 + 0.05 * rng.normal(), 0.05 * rng.normal(), 3.776 - 0.2);
+    let arm = Psm::spawn(
+        &mut world,
+        RotMode::Yaw,
+        Vec3::new(2.5, 0.25, 3.601),
+        core::f32::consts::FRAC_PI_2,
+        0.0,
+        workspace(),
+    );
+    let mut scene = Scene {
+        world,
+        arms: vec![arm],
+        kind: ObjectKind::Needle,
+        object,
+        object_collider,
+        waypoint_links: vec![needle_link(1)],
+        goal_link: Some(needle_link(1)),
+        goal,
+        weld: None,
+        distractors: vec![],
+        start_anchor: pose.translation,
+    };
+    scene.settle();
+    scene
+}

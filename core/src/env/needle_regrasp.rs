@@ -1,0 +1,105 @@
+//! NeedleRegrasp (SurRoL `needle_regrasp_bimanual.py`): PSM1 starts holding a needle in the
+//! air; PSM2 must take it over and bring the needle's link 4 to a goal near its own
+//! workspace centre. Action 10 (5 per arm, pitch mode), observation 35.
+
+use glam::{Quat, Vec3};
+
+use super::gripper::{Psm, RotMode, FINGER_RADIUS, TIP_OFFSET};
+use super::needle_pick::{needle_collider, needle_link, NEEDLE_MASS, WIRE_RADIUS};
+use super::scene::{dynamic_body, new_world, ObjectKind, Scene};
+use super::{wrap_angle, SCALING};
+use crate::seed::Rng32;
+
+const DEG: f32 = core::f32::consts::PI / 180.0;
+
+/// PSM1's and PSM2's workspaces (scaled, tip offset included).
+pub fn workspace(arm: usize) -> (Vec3, Vec3) {
+    let (y0, y1) = if arm == 0 { (0.05, 0.4) } else { (-0.4, -0.05) };
+    (Vec3::new(2.75, y0, 3.526), Vec3::new(3.0, y1, 3.776))
+}
+
+/// Fixed Euler angles (e0, e2) of each arm's tool in pitch mode.
+pub fn pitch_mode(arm: usize) -> RotMode {
+    if arm == 0 {
+        RotMode::Pitch { e0: 0.0, e2: -90.0 * DEG }
+    } else {
+        RotMode::Pitch { e0: -180.0 * DEG, e2: 90.0 * DEG }
+    }
+}
+
+/// The pitch in [-90°, 90°] that opens arm's jaws along `dir` (either sense). The jaw
+/// direction is Rz(e2) Ry(p) x = Rz(e2) (cos p, 0, -sin p).
+pub fn pitch_for_jaw_direction(mode: RotMode, dir: Vec3) -> f32 {
+    let RotMode::Pitch { e2, .. } = mode else { return 0.0 };
+    let t = Quat::from_rotation_z(-e2) * dir;
+    let p = libm::atan2f(-t.z, t.x);
+    if p.abs() <= 90.0 * DEG {
+        p
+    } else {
+        wrap_angle(p + core::f32::consts::PI)
+    }
+}
+
+/// How far behind the tip PSM1 holds the wire (SurRoL's 0.0015 m real).
+pub const GRASP_BEHIND_TIP: f32 = 0.0015 * SCALING;
+
+pub fn build(rng: &mut Rng32) -> Scene {
+    let mut world = new_world();
+    // The needle's COM in the middle third of PSM1's workspace, Euler (-90°, pitch, 90°).
+    let com = Vec3::new(
+        rng.uniform(2.833, 2.917),
+        rng.uniform(0.167, 0.283),
+        rng.uniform(3.609, 3.693),
+    );
+    let pitch = rng.uniform(-105.0 * DEG, -75.0 * DEG);
+    let rot = Quat::from_rotation_z(90.0 * DEG)
+        * Quat::from_rotation_y(pitch)
+        * Quat::from_rotation_x(-90.0 * DEG);
+    let (object, object_collider) = dynamic_body(
+        &mut world,
+        rapier3d::prelude::Pose::from_parts(com, rot),
+        needle_collider(),
+        NEEDLE_MASS,
+    );
+    // Put the body so that its centre of mass (not its arc centre) is the sampled point.
+    let local_com = world.bodies[object].local_center_of_mass();
+    let origin = com - rot * local_com;
+    world.bodies[object].set_translation(origin, true);
+    let goal = {
+        let (lo, hi) = workspace(1);
+        (lo + hi) / 2.0 + 0.025 * Vec3::new(rng.normal(), rng.normal(), rng.normal())
+    };
+
+    // PSM1 holds the wire at link 5, its jaws across the wire (along the radius there).
+    let link5 = needle_link(5).translation;
+    let pose = rapier3d::prelude::Pose::from_parts(origin, rot);
+    let grasp = pose.transform_point(link5);
+    let radial = rot * link5.normalize();
+    let mode1 = pitch_mode(0);
+    let p1 = pitch_for_jaw_direction(mode1, radial);
+    let shaft = Psm::rotation_for(mode1, p1) * Vec3::Y;
+    let tip = grasp + GRASP_BEHIND_TIP * shaft;
+    let along = TIP_OFFSET - GRASP_BEHIND_TIP;
+    let clamp = 2.0 * libm::asinf((WIRE_RADIUS + FINGER_RADIUS) / along);
+    let psm1 = Psm::spawn(&mut world, mode1, tip - TIP_OFFSET * shaft, p1, clamp, workspace(0));
+    let (lo, hi) = workspace(1);
+    let psm2 =
+        Psm::spawn(&mut world, pitch_mode(1), (lo + hi) / 2.0, -90.0 * DEG, 0.0, workspace(1));
+    let mut scene = Scene {
+        world,
+        arms: vec![psm1, psm2],
+        kind: ObjectKind::Needle,
+        object,
+        object_collider,
+        waypoint_links: vec![needle_link(4), needle_link(5)],
+        goal_link: Some(needle_link(4)),
+        goal,
+        weld: None,
+        distractors: vec![],
+        start_anchor: grasp,
+    };
+    scene.arms[0].closing = true;
+    scene.weld_to(0);
+    scene.settle();
+    scene
+}

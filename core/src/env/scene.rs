@@ -1,0 +1,206 @@
+//! What every task shares: the rapier world, the arms, the grasp object, the weld, the
+//! observation.
+
+use glam::{Quat, Vec3};
+use rapier3d::prelude::*;
+
+use super::gripper::Psm;
+use super::{pybullet_euler, GoalObs};
+
+/// Rapier sub-steps per env step (SurRoL runs 48 of 1/240 s). Chosen by measuring speed and
+/// the experts' success together; see the README.
+pub const SUBSTEPS: usize = 4;
+/// Simulated time per env step, as SurRoL's `step(0.2)`.
+pub const STEP_SECONDS: f32 = 0.2;
+/// Sub-steps of settling after a reset, with the arms still.
+pub const SETTLE_SUBSTEPS: usize = 4;
+/// Lateral friction of objects and fingers (SurRoL's URDFs).
+pub const FRICTION: f32 = 1.0;
+
+/// The object an episode is about.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObjectKind {
+    Needle,
+    Gauze,
+    Block,
+}
+
+/// A live episode's world.
+pub struct Scene {
+    pub world: PhysicsWorld,
+    pub arms: Vec<Psm>,
+    pub kind: ObjectKind,
+    /// The grasp object (needle, gauze or target block).
+    pub object: RigidBodyHandle,
+    pub object_collider: ColliderHandle,
+    /// The observation's waypoint links (SurRoL's obj_link1, obj_link2), in the body frame.
+    pub waypoint_links: Vec<Pose>,
+    /// The link whose position is the achieved goal; None means the centre of mass.
+    pub goal_link: Option<Pose>,
+    pub goal: Vec3,
+    /// The grasp weld: which arm holds the object, and the fixed joint.
+    pub weld: Option<(usize, ImpulseJointHandle)>,
+    /// Other dynamic bodies (PegTransfer's distractor blocks), for viewers.
+    pub distractors: Vec<RigidBodyHandle>,
+    /// Where the target object started (PegTransfer: its peg), for the expert.
+    pub start_anchor: Vec3,
+}
+
+/// A world in SurRoL's frame: z up, gravity -9.81 (unscaled, as SurRoL has it), tolerances
+/// sized for objects a few hundredths of a unit across.
+pub fn new_world() -> PhysicsWorld {
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vec3::new(0.0, 0.0, -9.81);
+    world.integration_parameters.dt = STEP_SECONDS / SUBSTEPS as f32;
+    world.integration_parameters.length_unit = 0.1;
+    world
+}
+
+/// A fixed box given by its centre and full size.
+pub fn fixed_box(world: &mut PhysicsWorld, centre: Vec3, size: Vec3) -> ColliderHandle {
+    let half = size / 2.0;
+    world.colliders.insert(
+        ColliderBuilder::cuboid(half.x, half.y, half.z).translation(centre).friction(FRICTION),
+    )
+}
+
+/// A dynamic body at `pose` with one collider of the given shape and mass.
+pub fn dynamic_body(
+    world: &mut PhysicsWorld,
+    pose: Pose,
+    collider: ColliderBuilder,
+    mass: f32,
+) -> (RigidBodyHandle, ColliderHandle) {
+    let body = world.bodies.insert(RigidBodyBuilder::dynamic().pose(pose).ccd_enabled(true));
+    let collider = world.colliders.insert_with_parent(
+        collider.mass(mass).friction(FRICTION),
+        body,
+        &mut world.bodies,
+    );
+    (body, collider)
+}
+
+/// A pose from a position and a rotation about z.
+pub fn yaw_pose(pos: Vec3, yaw: f32) -> Pose {
+    Pose::from_parts(pos, Quat::from_rotation_z(yaw))
+}
+
+impl Scene {
+    /// The object's body pose.
+    pub fn object_pose(&self) -> Pose {
+        *self.world.bodies[self.object].position()
+    }
+
+    /// World pose of a link given in the object's body frame.
+    pub fn link_pose(&self, local: &Pose) -> Pose {
+        self.object_pose() * *local
+    }
+
+    /// The object's centre of mass (SurRoL's `getBasePositionAndOrientation`).
+    pub fn object_com(&self) -> Vec3 {
+        self.world.bodies[self.object].center_of_mass()
+    }
+
+    pub fn achieved_goal(&self) -> Vec3 {
+        match &self.goal_link {
+            Some(link) => self.link_pose(link).translation,
+            None => self.object_com(),
+        }
+    }
+
+    /// SurRoL's observation: robot states, object position, object relative to each wrist,
+    /// then each waypoint link's position and PyBullet Euler angles.
+    pub fn observe(&self) -> GoalObs {
+        let mut o = Vec::with_capacity(35);
+        for arm in &self.arms {
+            o.extend_from_slice(&arm.state());
+        }
+        let com = self.object_com();
+        o.extend_from_slice(&com.to_array());
+        for arm in &self.arms {
+            o.extend_from_slice(&(com - arm.pos).to_array());
+        }
+        for link in &self.waypoint_links {
+            let p = self.link_pose(link);
+            o.extend_from_slice(&p.translation.to_array());
+            o.extend_from_slice(&pybullet_euler(p.rotation));
+        }
+        GoalObs {
+            observation: o,
+            achieved_goal: self.achieved_goal().to_array(),
+            desired_goal: self.goal.to_array(),
+        }
+    }
+
+    /// One env step: per arm (in order) release on an open command, then the motion over
+    /// the sub-steps with the grasp test after each.
+    pub fn apply_action(&mut self, action: &[f32]) {
+        for (i, a) in action.chunks_exact(5).enumerate() {
+            self.arms[i].command(a);
+            if !self.arms[i].closing {
+                self.release(i);
+            }
+        }
+        self.run_substeps(SUBSTEPS, true);
+    }
+
+    /// Lets the world settle after building it, arms still.
+    pub fn settle(&mut self) {
+        for arm in &mut self.arms {
+            arm.command(&[0.0, 0.0, 0.0, 0.0, if arm.closing { -1.0 } else { 1.0 }]);
+        }
+        // Jaws frozen: settling leaves them as built.
+        self.run_substeps(SETTLE_SUBSTEPS, false);
+    }
+
+    fn run_substeps(&mut self, n: usize, move_jaws: bool) {
+        for k in 1..=n {
+            let frac = k as f32 / n as f32;
+            let collider = &self.world.colliders[self.object_collider];
+            let (pose, shape) = (*collider.position(), collider.shared_shape().clone());
+            for (i, arm) in self.arms.iter_mut().enumerate() {
+                let frozen = !move_jaws || self.weld.is_some_and(|(w, _)| w == i);
+                arm.advance(&mut self.world, frac, SUBSTEPS, frozen, (&pose, shape.as_ref()));
+            }
+            self.world.step();
+            self.grasp();
+        }
+    }
+
+    /// SurRoL's activation rule: an arm commanded closed whose two fingers both touch the
+    /// object takes the (single) weld slot. Departure: SurRoL also waits for a short friction
+    /// lift before welding; we weld on two-finger contact (see the README).
+    fn grasp(&mut self) {
+        if self.weld.is_some() {
+            return;
+        }
+        if let Some(i) = self.arms.iter().position(|a| a.closing && a.touching[0] && a.touching[1]) {
+            self.weld_to(i);
+        }
+    }
+
+    /// Fixes the object to arm i's wrist at their current relative pose.
+    pub fn weld_to(&mut self, i: usize) {
+        let wrist = self.arms[i].wrist_pose();
+        let object = self.object_pose();
+        let joint = FixedJointBuilder::new()
+            .local_frame1(Pose::IDENTITY)
+            .local_frame2(object.inverse() * wrist);
+        let h = self.world.impulse_joints.insert(self.arms[i].wrist, self.object, joint, true);
+        self.weld = Some((i, h));
+    }
+
+    fn release(&mut self, i: usize) {
+        if let Some((arm, h)) = self.weld {
+            if arm == i {
+                self.world.impulse_joints.remove(h, true);
+                self.weld = None;
+            }
+        }
+    }
+
+    /// Which arm holds the object, if any.
+    pub fn held_by(&self) -> Option<usize> {
+        self.weld.map(|(i, _)| i)
+    }
+}
