@@ -1,0 +1,148 @@
+//! Expert demonstrations: collection with the scripted experts, and the two in-memory views.
+//!
+//! [`DemoSet`] is what the collector produces and the file stores (actions optional).
+//! [`StateDemos`] is the state-only view SSIL reads: its type has no action field at all, so
+//! no code path that takes it can look at a demonstrated action.
+
+use crate::env::{expert::Expert, Env, Task, MAX_STEPS};
+use crate::seed::{stream, Stream};
+
+/// States per episode: the reset observation and one after each of the 50 steps.
+pub const STATES_PER_EPISODE: usize = MAX_STEPS + 1;
+
+/// Demonstrations with (optionally) their actions, flat row-major storage.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DemoSet {
+    pub task: Task,
+    pub seed: u64,
+    pub episodes: usize,
+    /// Episodes run to collect them (failed ones are discarded).
+    pub attempts: usize,
+    /// [E, 51, obs_dim]
+    pub observation: Vec<f32>,
+    /// [E, 51, 3]
+    pub achieved_goal: Vec<f32>,
+    /// [E, 51, 3]
+    pub desired_goal: Vec<f32>,
+    /// [E, 50, act_dim], absent in state-only files.
+    pub action: Option<Vec<f32>>,
+}
+
+/// The state-only view of a demo file: observations and goals, no actions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StateDemos {
+    pub task: Task,
+    pub episodes: usize,
+    /// [E, 51, obs_dim]
+    pub observation: Vec<f32>,
+    /// [E, 51, 3]
+    pub achieved_goal: Vec<f32>,
+    /// [E, 51, 3]
+    pub desired_goal: Vec<f32>,
+}
+
+impl StateDemos {
+    /// Observation of episode `e` at step `t` (0..=50).
+    pub fn observation(&self, e: usize, t: usize) -> &[f32] {
+        let o = self.task.obs_dim();
+        let i = (e * STATES_PER_EPISODE + t) * o;
+        &self.observation[i..i + o]
+    }
+
+    /// Desired goal of episode `e` at step `t`.
+    pub fn desired_goal(&self, e: usize, t: usize) -> &[f32] {
+        let i = (e * STATES_PER_EPISODE + t) * 3;
+        &self.desired_goal[i..i + 3]
+    }
+}
+
+impl DemoSet {
+    /// Drops the actions: the view SSIL may use.
+    pub fn into_state_only(self) -> StateDemos {
+        StateDemos {
+            task: self.task,
+            episodes: self.episodes,
+            observation: self.observation,
+            achieved_goal: self.achieved_goal,
+            desired_goal: self.desired_goal,
+        }
+    }
+}
+
+/// Why collection stopped short.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CollectError {
+    #[error("the {task} expert succeeded in only {got} of {attempts} episodes (wanted {wanted}); giving up")]
+    TooManyFailures { task: Task, got: usize, wanted: usize, attempts: usize },
+    #[error("episodes must be at least 1")]
+    NoEpisodes,
+}
+
+/// Runs the expert until `episodes` episodes succeed at their final step, keeping only those.
+/// Episode seeds come from the `Demos` stream of `seed`, so the same seed gives the same set.
+/// `progress(kept, attempts)` is called after every episode.
+pub fn collect(
+    task: Task,
+    episodes: usize,
+    seed: u64,
+    with_actions: bool,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<DemoSet, CollectError> {
+    if episodes == 0 {
+        return Err(CollectError::NoEpisodes);
+    }
+    let max_attempts = episodes * 4 + 20;
+    let mut seeds = stream(seed, Stream::Demos);
+    let mut env = Env::new(task);
+    let (o, a) = (task.obs_dim(), task.act_dim());
+    let mut set = DemoSet {
+        task,
+        seed,
+        episodes: 0,
+        attempts: 0,
+        observation: Vec::with_capacity(episodes * STATES_PER_EPISODE * o),
+        achieved_goal: Vec::with_capacity(episodes * STATES_PER_EPISODE * 3),
+        desired_goal: Vec::with_capacity(episodes * STATES_PER_EPISODE * 3),
+        action: with_actions.then(|| Vec::with_capacity(episodes * MAX_STEPS * a)),
+    };
+    while set.episodes < episodes {
+        if set.attempts >= max_attempts {
+            return Err(CollectError::TooManyFailures {
+                task,
+                got: set.episodes,
+                wanted: episodes,
+                attempts: set.attempts,
+            });
+        }
+        set.attempts += 1;
+        let (mut obs_buf, mut ag_buf, mut dg_buf, mut act_buf) = (vec![], vec![], vec![], vec![]);
+        let mut obs = env.reset(seeds.next_u64());
+        let mut expert = Expert::new(&env).expect("env was just reset");
+        let mut success = false;
+        for _ in 0..MAX_STEPS {
+            obs_buf.extend_from_slice(&obs.observation);
+            ag_buf.extend_from_slice(&obs.achieved_goal);
+            dg_buf.extend_from_slice(&obs.desired_goal);
+            let action = expert.act(&obs);
+            let step = env.step(&action).expect("the expert's actions are well formed");
+            act_buf.extend_from_slice(&action);
+            success = step.success;
+            obs = step.obs;
+        }
+        obs_buf.extend_from_slice(&obs.observation);
+        ag_buf.extend_from_slice(&obs.achieved_goal);
+        dg_buf.extend_from_slice(&obs.desired_goal);
+        // Kept only on success at the final step (the metric the learner is judged by).
+        if success {
+            set.episodes += 1;
+            set.observation.extend(obs_buf);
+            set.achieved_goal.extend(ag_buf);
+            set.desired_goal.extend(dg_buf);
+            if let Some(acts) = set.action.as_mut() {
+                acts.extend(act_buf);
+            }
+        }
+        progress(set.episodes, set.attempts);
+    }
+    Ok(set)
+}
