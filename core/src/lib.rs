@@ -4,4 +4,5 @@
 pub mod demos;
 pub mod env;
 pub mod io;
+pub mod rollout;
 pub mod seed;

@@ -1,1 +1,60 @@
+//! The wasm face of acssil: core's scenes, stepped from JavaScript. The playground's renderer
+//! builds on this crate; the browser tests run it in headless Chromium.
 
+use acssil_core::env::{expert::Expert, Env, Task};
+use acssil_core::rollout::{digest, DigestPolicy};
+use wasm_bindgen::prelude::*;
+
+fn js_error(e: impl std::fmt::Display) -> JsValue {
+    JsValue::from_str(&e.to_string())
+}
+
+/// One environment, driven from JavaScript.
+#[wasm_bindgen]
+pub struct WebEnv {
+    env: Env,
+    expert: Option<Expert>,
+}
+
+#[wasm_bindgen]
+impl WebEnv {
+    /// A new environment of the task named `task` (`needle-pick`, ...).
+    #[wasm_bindgen(constructor)]
+    pub fn new(task: &str) -> Result<WebEnv, JsValue> {
+        let task: Task = task.parse().map_err(js_error)?;
+        Ok(WebEnv { env: Env::new(task), expert: None })
+    }
+
+    /// Starts an episode; returns `{observation, achieved_goal, desired_goal}`.
+    pub fn reset(&mut self, seed: u64) -> Result<JsValue, JsValue> {
+        let obs = self.env.reset(seed);
+        self.expert = Expert::new(&self.env);
+        serde_wasm_bindgen::to_value(&obs).map_err(js_error)
+    }
+
+    /// One step; returns `{obs, reward, success, truncated}` or throws on a bad action.
+    pub fn step(&mut self, action: Vec<f32>) -> Result<JsValue, JsValue> {
+        let step = self.env.step(&action).map_err(js_error)?;
+        serde_wasm_bindgen::to_value(&step).map_err(js_error)
+    }
+
+    /// The scripted expert's action for the current state.
+    pub fn expert_action(&mut self) -> Result<Vec<f32>, JsValue> {
+        let scene = self.env.scene().ok_or_else(|| js_error("reset first"))?;
+        let obs = scene.observe();
+        let expert = self.expert.as_mut().ok_or_else(|| js_error("reset first"))?;
+        Ok(expert.act(&obs))
+    }
+}
+
+/// The digest of one expert (`policy = "expert"`) or random rollout, as a JS object.
+#[wasm_bindgen]
+pub fn rollout_digest(task: &str, seed: u64, policy: &str) -> Result<JsValue, JsValue> {
+    let task: Task = task.parse().map_err(js_error)?;
+    let policy = match policy {
+        "expert" => DigestPolicy::Expert,
+        "random" => DigestPolicy::Random,
+        other => return Err(js_error(format!("unknown policy '{other}'; use expert or random"))),
+    };
+    serde_wasm_bindgen::to_value(&digest(task, seed, policy)).map_err(js_error)
+}

@@ -1,0 +1,88 @@
+//! Whole-episode rollouts reduced to a digest: the check that native and wasm32 builds
+//! simulate the same trajectories bit for bit.
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::{expert::Expert, Env, Task, MAX_STEPS};
+use crate::seed::{stream, Stream};
+
+/// Which actions drive a digest rollout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DigestPolicy {
+    Expert,
+    /// Uniform actions from the `Actions` stream of the episode seed.
+    Random,
+}
+
+/// One episode, summarised: an FNV-1a hash over the bit patterns of every observation, goal
+/// and reward, plus the first and last observations in the clear for readable diffs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RolloutDigest {
+    pub task: Task,
+    pub seed: u64,
+    pub policy: DigestPolicy,
+    /// Hex, so that JSON readers without 64-bit integers keep it exact.
+    pub hash: String,
+    pub success: bool,
+    pub first_observation: Vec<f32>,
+    pub final_observation: Vec<f32>,
+}
+
+struct Fnv(u64);
+
+impl Fnv {
+    fn eat(&mut self, values: &[f32]) {
+        for v in values {
+            for b in v.to_bits().to_le_bytes() {
+                self.0 ^= b as u64;
+                self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        }
+    }
+}
+
+/// Runs one 50-step episode of `task` from `seed` and digests it.
+pub fn digest(task: Task, seed: u64, policy: DigestPolicy) -> RolloutDigest {
+    let mut env = Env::new(task);
+    let mut obs = env.reset(seed);
+    let mut expert = Expert::new(&env).expect("env was just reset");
+    let mut noise = stream(seed, Stream::Actions);
+    let mut fnv = Fnv(0xcbf2_9ce4_8422_2325);
+    let first_observation = obs.observation.clone();
+    let mut success = false;
+    for _ in 0..MAX_STEPS {
+        fnv.eat(&obs.observation);
+        fnv.eat(&obs.achieved_goal);
+        fnv.eat(&obs.desired_goal);
+        let action: Vec<f32> = match policy {
+            DigestPolicy::Expert => expert.act(&obs),
+            DigestPolicy::Random => (0..task.act_dim()).map(|_| noise.uniform(-1.0, 1.0)).collect(),
+        };
+        let step = env.step(&action).expect("well-formed action");
+        fnv.eat(&[step.reward]);
+        success = step.success;
+        obs = step.obs;
+    }
+    fnv.eat(&obs.observation);
+    RolloutDigest {
+        task,
+        seed,
+        policy,
+        hash: format!("{:016x}", fnv.0),
+        success,
+        first_observation,
+        final_observation: obs.observation,
+    }
+}
+
+/// The digests the cross-platform fixture holds: every task, both policies.
+pub fn fixture_digests() -> Vec<RolloutDigest> {
+    let mut v = vec![];
+    for task in Task::ALL {
+        for policy in [DigestPolicy::Expert, DigestPolicy::Random] {
+            v.push(digest(task, 7, policy));
+        }
+    }
+    v
+}
