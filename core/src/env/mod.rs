@@ -256,8 +256,11 @@ impl Env {
 
 /// PyBullet's `getEulerFromQuaternion`: (roll, pitch, yaw) with R = Rz(yaw) Ry(pitch) Rx(roll),
 /// including its singular branch near pitch ±90° (roll := 0, yaw = 2 atan2(..), which can leave
-/// [-π, π]); computed in f64 as Bullet does.
+/// [-π, π]); computed in f64 as Bullet does. Only the singular branch depends on the
+/// quaternion's sign; we take the sign with w <= 0 there, which reproduces SurRoL's measured
+/// reading for PSM2's start in NeedleRegrasp (yaw 4.7124 rather than the equal -π/2).
 pub fn pybullet_euler(q: glam::Quat) -> [f32; 3] {
+    let q = if q.w > 0.0 { -q } else { q };
     let (x, y, z, w) = (q.x as f64, q.y as f64, q.z as f64, q.w as f64);
     let sarg = -2.0 * (x * z - w * y);
     let half_pi = core::f64::consts::FRAC_PI_2;

@@ -1,0 +1,75 @@
+//! CLI smoke tests with tiny budgets: output format, determinism, exit codes.
+
+use std::process::Command;
+
+fn acssil(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_acssil")).args(args).output().unwrap()
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("acssil-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn demos_writes_a_file_and_a_json_summary() {
+    let out = tmp("d.safetensors");
+    let o = acssil(&["demos", "--task", "gauze-retrieve", "--episodes", "4", "--seed", "3", "--out", out.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let line = String::from_utf8(o.stdout).unwrap();
+    let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    assert_eq!(v["task"], "gauze-retrieve");
+    assert_eq!(v["episodes"], 4);
+    let attempts = v["attempts"].as_u64().unwrap();
+    assert!(attempts >= 4);
+    assert!((v["success_rate"].as_f64().unwrap() - 4.0 / attempts as f64).abs() < 1e-9);
+    assert!(v["seconds"].as_f64().unwrap() > 0.0);
+    let bytes = std::fs::read(&out).unwrap();
+    let set = acssil_core::io::demos::load_demo_set(&bytes, acssil_core::env::Task::GauzeRetrieve).unwrap();
+    assert_eq!(set.episodes, 4);
+    assert!(set.action.is_some());
+
+    // The same seed gives the same bytes; --state-only drops the actions.
+    let again = tmp("d2.safetensors");
+    assert!(acssil(&["demos", "--task", "gauze-retrieve", "--episodes", "4", "--seed", "3", "--out", again.to_str().unwrap()]).status.success());
+    assert_eq!(bytes, std::fs::read(&again).unwrap());
+    let so = tmp("so.safetensors");
+    assert!(acssil(&["demos", "--task", "gauze-retrieve", "--episodes", "4", "--seed", "3", "--state-only", "--out", so.to_str().unwrap()]).status.success());
+    let set = acssil_core::io::demos::load_demo_set(&std::fs::read(&so).unwrap(), acssil_core::env::Task::GauzeRetrieve).unwrap();
+    assert!(set.action.is_none());
+}
+
+#[test]
+fn user_errors_exit_2_with_a_message() {
+    let o = acssil(&["demos", "--task", "needle-poke", "--out", "x.safetensors"]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("valid tasks: needle-pick, gauze-retrieve, peg-transfer, needle-regrasp"), "{err}");
+    let o = acssil(&["demos", "--task", "needle-pick", "--episodes", "0", "--out", "x.safetensors"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("at least 1"));
+    // An output path that cannot be created.
+    let o = acssil(&["demos", "--task", "needle-pick", "--episodes", "1", "--out", "/proc/acssil/x.safetensors"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).starts_with("error: "));
+}
+
+#[test]
+fn bench_env_prints_one_json_line_per_policy() {
+    let o = acssil(&["bench", "env", "--task", "needle-regrasp", "--episodes", "2", "--json"]);
+    assert!(o.status.success());
+    let lines: Vec<serde_json::Value> = String::from_utf8(o.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    assert_eq!(lines[0]["policy"], "expert");
+    assert_eq!(lines[1]["policy"], "random");
+    for l in &lines {
+        assert_eq!(l["task"], "needle-regrasp");
+        assert!(l["steps_per_s"].as_f64().unwrap() > 0.0);
+        assert!(l["steps_per_s_with_reset"].as_f64().unwrap() <= l["steps_per_s"].as_f64().unwrap());
+    }
+}
