@@ -86,10 +86,10 @@ fn reset_leaves_nothing_behind() {
         // The grasp was held at the end of the episode; a reset must not carry it over.
         let after = used.reset(4);
         assert_eq!(after, Env::new(task).reset(4), "{task}");
-        let held = used.scene().unwrap().held_by();
-        let fresh = Env::new(task);
+        // Only NeedleRegrasp starts held (by PSM1, by construction).
         let expected = if task == Task::NeedleRegrasp { Some(0) } else { None };
-        assert_eq!(held, expected, "{task}: grasp state leaked (fresh env {:?})", fresh.t());
+        assert_eq!(used.scene().unwrap().held_by(), expected, "{task}: grasp state leaked");
+        assert_eq!(used.t(), 0);
         let (x, _) = run_expert(&mut used, 5);
         let (y, _) = run_expert(&mut Env::new(task), 5);
         assert_eq!(x, y, "{task}: a used env must replay a fresh one");
