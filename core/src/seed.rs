@@ -16,6 +16,16 @@ pub enum Stream {
     Demos,
     /// Random actions (benchmarks, warm-up).
     Actions,
+    /// Exploration noise.
+    Noise,
+    /// Replay sampling and slot replacement.
+    Replay,
+    /// Network initialisation.
+    Init,
+    /// Evaluation episode seeds.
+    Eval,
+    /// HER samples that feed the normalisers.
+    Norm,
 }
 
 impl Stream {
@@ -24,6 +34,11 @@ impl Stream {
             Stream::Env => 0x656e_76,
             Stream::Demos => 0x6465_6d6f,
             Stream::Actions => 0x6163_74,
+            Stream::Noise => 0x6e6f_6973,
+            Stream::Replay => 0x7265_706c,
+            Stream::Init => 0x696e_6974,
+            Stream::Eval => 0x6576_616c,
+            Stream::Norm => 0x6e6f_726d,
         }
     }
 }
@@ -42,7 +57,7 @@ pub fn splitmix64(mut x: u64) -> u64 {
 }
 
 /// A seeded generator with the few portable draws the scenes need.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Rng32(ChaCha8Rng);
 
 impl Rng32 {

@@ -10,6 +10,8 @@ use clap::{Args, Subcommand};
 pub enum BenchCommand {
     /// Env steps per second on this thread, for the expert and for random actions.
     Env(EnvBenchArgs),
+    /// Milliseconds per gradient iteration (batch 128), and k-NN time per batch.
+    Update(UpdateBenchArgs),
 }
 
 #[derive(Args)]
@@ -30,6 +32,7 @@ pub struct EnvBenchArgs {
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Env(args) => env_bench(args),
+        BenchCommand::Update(args) => update_bench(args),
     }
 }
 
@@ -91,5 +94,87 @@ fn env_bench(args: EnvBenchArgs) -> anyhow::Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct UpdateBenchArgs {
+    /// Methods to time (all three when left out).
+    #[arg(long)]
+    method: Option<acssil_core::config::Method>,
+    #[arg(long, default_value = "needle-pick")]
+    task: Task,
+    /// Gradient iterations timed per measurement (after 20 warm-up iterations).
+    #[arg(long, default_value_t = 200)]
+    iterations: usize,
+    /// One JSON line per method and thread count.
+    #[arg(long)]
+    json: bool,
+}
+
+/// A trainer with a full-ish replay (random episodes) and the shipped demos, ready to update.
+fn bench_trainer(task: Task, method: acssil_core::config::Method) -> anyhow::Result<acssil_core::learn::agent::Trainer> {
+    let mut cfg = acssil_core::config::Config { task, method, ..Default::default() };
+    cfg.train.seed_episodes = 40;
+    cfg.train.updates_per_episode = 0;
+    let demos = crate::train::load_demos(task, None)?;
+    let mut t = acssil_core::learn::agent::Trainer::new(&cfg, Some(demos))?;
+    for _ in 0..40 {
+        t.train_episode(&|| 0.0)?;
+    }
+    Ok(t)
+}
+
+pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
+    use acssil_core::config::Method;
+    let methods = args.method.map(|m| vec![m]).unwrap_or_else(|| Method::ALL.to_vec());
+    let start = Instant::now();
+    let clock = move || start.elapsed().as_secs_f64();
+    for method in methods {
+        let mut t = bench_trainer(args.task, method)?;
+        let mut rng = stream(7, Stream::Replay);
+        for _ in 0..20 {
+            t.agent.update(&t.replay, &mut rng, 0, &clock)?;
+        }
+        let t0 = Instant::now();
+        let mut knn = 0.0;
+        for _ in 0..args.iterations {
+            knn += t.agent.update(&t.replay, &mut rng, 0, &clock)?.knn_seconds;
+        }
+        let ms = t0.elapsed().as_secs_f64() * 1e3 / args.iterations as f64;
+        let threads = candle_core::utils::get_num_threads();
+        let line = serde_json::json!({
+            "bench": "update", "task": args.task.name(), "method": method.name(), "batch": 128,
+            "threads": threads, "ms_per_update": ms, "knn_ms_per_update": knn * 1e3 / args.iterations as f64,
+        });
+        if args.json { println!("{line}") } else { println!("{method}: {ms:.2} ms per update ({threads} threads)") }
+    }
+    // k-NN per batch of 128 queries: kiddo against brute force, same keys, same queries.
+    let t = bench_trainer(args.task, Method::AcSsil)?;
+    let matcher = t.agent.matcher().expect("SSIL builds a matcher");
+    let mut rng = stream(8, Stream::Replay);
+    let batch = t.replay.sample(128, 0.8, &mut rng);
+    let rows = t.agent.inputs(&batch.obs, &batch.goal);
+    let dim = rows.len() / 128;
+    let reps = 20;
+    let t0 = Instant::now();
+    for _ in 0..reps {
+        for q in rows.chunks_exact(dim) {
+            std::hint::black_box(matcher.nearest(q, 5));
+        }
+    }
+    let tree_ms = t0.elapsed().as_secs_f64() * 1e3 / reps as f64;
+    let t0 = Instant::now();
+    for _ in 0..reps {
+        for q in rows.chunks_exact(dim) {
+            std::hint::black_box(matcher.brute_force(q, 5));
+        }
+    }
+    let brute_ms = t0.elapsed().as_secs_f64() * 1e3 / reps as f64;
+    let line = serde_json::json!({
+        "bench": "knn", "task": args.task.name(), "keys": matcher.len(), "batch": 128, "k": 5,
+        "kd_tree_ms": tree_ms, "brute_force_ms": brute_ms, "speedup": brute_ms / tree_ms,
+    });
+    if args.json { println!("{line}") } else { println!("k-NN per batch: kd-tree {tree_ms:.3} ms, brute force {brute_ms:.3} ms") }
     Ok(())
 }

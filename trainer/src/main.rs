@@ -1,7 +1,10 @@
 //! `acssil`: the headless command line of acssil.
 
 mod bench;
+mod checkpoint;
 mod demos;
+mod eval;
+mod train;
 
 use std::process::ExitCode;
 
@@ -16,6 +19,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Train a policy (defaults: AC-SSIL on needle-pick, 150K steps, the shipped demos).
+    Train(train::TrainArgs),
+    /// Evaluate an exported policy.
+    Eval(eval::EvalArgs),
     /// Collect successful expert demonstrations into a safetensors file.
     Demos(demos::DemosArgs),
     /// Benchmarks.
@@ -26,8 +33,15 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // candle's CPU kernels busy-wait on extra threads; one thread is both fastest and
+    // reproducible on this 2-core machine unless the user says otherwise.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Demos(args) => demos::run(args),
         Command::Bench { what } => bench::run(what),
     };

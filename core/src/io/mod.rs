@@ -2,6 +2,7 @@
 //! the header with sorted keys so that the same content always gives the same bytes.
 
 pub mod demos;
+pub mod policy;
 
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};

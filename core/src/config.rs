@@ -1,0 +1,217 @@
+//! Every hyper-parameter, one field each, `Default` = the paper's or DEX's value
+//! (`../shared/spec/ac-ssil.md`). Serialised into every run folder.
+
+use serde::{Deserialize, Serialize};
+
+use crate::learn::knn::KnnBackend;
+
+/// Which learner: a baseline is a switch on one update, never a second copy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// DDPG + HER, no demonstrations.
+    BaseAc,
+    /// SSIL on the actor only (ablation).
+    ActorSsil,
+    /// SSIL on actor and critic (paper eq. 8, 9).
+    AcSsil,
+}
+
+impl Method {
+    pub const ALL: [Method; 3] = [Method::BaseAc, Method::ActorSsil, Method::AcSsil];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::BaseAc => "base-ac",
+            Method::ActorSsil => "actor-ssil",
+            Method::AcSsil => "ac-ssil",
+        }
+    }
+
+    pub fn uses_demos(self) -> bool {
+        self != Method::BaseAc
+    }
+}
+
+impl core::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| format!("unknown method '{s}'; valid methods: base-ac, actor-ssil, ac-ssil"))
+    }
+}
+
+impl core::fmt::Display for Method {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The DDPG + HER backbone.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DdpgConfig {
+    /// Hidden width of the 3 hidden layers of actor and critic.
+    pub hidden: usize,
+    /// Adam learning rate of the actor.
+    pub actor_lr: f64,
+    /// Adam learning rate of the critic.
+    pub critic_lr: f64,
+    /// Discount γ.
+    pub gamma: f32,
+    /// Polyak rate τ of both targets, after every iteration.
+    pub tau: f64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Weight of mean(π(s)²) in the actor loss.
+    pub action_l2: f32,
+    /// Exploration noise σ: a = clip(π(s) + σ N(0, I), -1, 1).
+    pub noise_eps: f32,
+    /// Critic targets are clamped to [-clip_return, 0] (1 / (1 - γ)).
+    pub clip_return: f32,
+}
+
+impl Default for DdpgConfig {
+    fn default() -> Self {
+        DdpgConfig {
+            hidden: 256,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            gamma: 0.99,
+            tau: 0.005,
+            batch_size: 128,
+            action_l2: 1.0,
+            noise_eps: 0.1,
+            clip_return: 100.0,
+        }
+    }
+}
+
+/// Keys of the demo-state search.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MatchSpace {
+    /// [norm_o(o_E), norm_g(g_E)].
+    ObsGoal,
+    /// norm_o(o_E) alone; labels evaluate π' with the query's goal.
+    Obs,
+}
+
+/// Distance between actions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionDistance {
+    /// ||a - b||² / A (the DEX code's convention).
+    SquaredMean,
+    /// ||a - b||₂ (the paper's literal form).
+    Euclidean,
+}
+
+/// State-only imitation (paper eq. 7-9).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SsilConfig {
+    /// K, neighbours per pseudo label.
+    pub k_neighbours: usize,
+    /// α, the weight of the distance to the pseudo label (actor and critic).
+    pub ssil_weight: f32,
+    #[serde(rename = "match")]
+    pub match_space: MatchSpace,
+    pub distance: ActionDistance,
+    /// Search: k-d tree (kiddo) or brute force.
+    pub knn: KnnBackend,
+    /// Critic targets with the SSIL term are clamped to [-critic_clip, 0].
+    pub critic_clip: f32,
+}
+
+impl Default for SsilConfig {
+    fn default() -> Self {
+        SsilConfig {
+            k_neighbours: 5,
+            ssil_weight: 5.0,
+            match_space: MatchSpace::ObsGoal,
+            distance: ActionDistance::SquaredMean,
+            knn: KnnBackend::KdTree,
+            critic_clip: 500.0,
+        }
+    }
+}
+
+/// Replay and hindsight relabelling.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// Capacity in transitions (whole episodes of 50).
+    pub capacity: usize,
+    /// Probability of a HER "future" goal.
+    pub her_future_p: f32,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        ReplayConfig { capacity: 100_000, her_future_p: 0.8 }
+    }
+}
+
+/// The training schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Env steps in all.
+    pub steps: u64,
+    /// Episodes of uniform random actions, without updates, at the start.
+    pub seed_episodes: u64,
+    /// Gradient iterations after each episode.
+    pub updates_per_episode: usize,
+    /// Evaluate every this many env steps.
+    pub eval_every: u64,
+    /// Deterministic evaluation episodes.
+    pub eval_episodes: usize,
+    /// Checkpoint every this many env steps.
+    pub checkpoint_every: u64,
+    /// A train row in metrics.csv every this many episodes.
+    pub log_every_episodes: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            steps: 150_000,
+            seed_episodes: 20,
+            updates_per_episode: 40,
+            eval_every: 10_000,
+            eval_episodes: 20,
+            checkpoint_every: 10_000,
+            log_every_episodes: 20,
+        }
+    }
+}
+
+/// A whole run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub task: crate::env::Task,
+    pub method: Method,
+    pub seed: u64,
+    pub ddpg: DdpgConfig,
+    pub ssil: SsilConfig,
+    pub replay: ReplayConfig,
+    pub train: TrainConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            task: crate::env::Task::NeedlePick,
+            method: Method::AcSsil,
+            seed: 1,
+            ddpg: DdpgConfig::default(),
+            ssil: SsilConfig::default(),
+            replay: ReplayConfig::default(),
+            train: TrainConfig::default(),
+        }
+    }
+}

@@ -1,0 +1,160 @@
+//! The k-nearest-neighbour matcher over demonstrated states (paper eq. 7), by squared
+//! Euclidean distance: kiddo's k-d tree, and a brute-force reference that tests hold it to.
+//!
+//! Keys live in the current normalised input space, so the tree is rebuilt whenever the
+//! normalisers change (once per episode). kiddo needs the dimension at compile time; the four
+//! key sizes acssil uses (obs 19 or 35, plus a goal of 3) each get their tree type.
+
+use std::num::NonZero;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use serde::{Deserialize, Serialize};
+
+/// Which search answers queries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KnnBackend {
+    KdTree,
+    BruteForce,
+}
+
+macro_rules! trees {
+    ($($name:ident = $d:literal),*) => {
+        enum Tree { $($name(ImmutableKdTree<f32, $d>)),* }
+
+        impl Tree {
+            fn build(keys: &[f32], dim: usize) -> Option<Tree> {
+                match dim {
+                    $($d => {
+                        let pts: Vec<[f32; $d]> =
+                            keys.chunks_exact($d).map(|c| c.try_into().expect("chunk of dim")).collect();
+                        ImmutableKdTree::new_from_slice(&pts).ok().map(Tree::$name)
+                    })*
+                    _ => None,
+                }
+            }
+
+            fn query(&self, q: &[f32], k: NonZero<usize>) -> Vec<(f32, usize)> {
+                match self {
+                    $(Tree::$name(t) => {
+                        let q: &[f32; $d] = q.try_into().expect("query of dim");
+                        t.query(q)
+                            .nearest_n::<SquaredEuclidean<f32>>(k)
+                            .execute()
+                            .into_iter()
+                            .map(|r| (r.distance, r.item as usize))
+                            .collect()
+                    })*
+                }
+            }
+        }
+    };
+}
+
+trees!(D19 = 19, D22 = 22, D35 = 35, D38 = 38);
+
+/// Demo-state keys and a search over them.
+pub struct Matcher {
+    dim: usize,
+    keys: Vec<f32>,
+    tree: Option<Tree>,
+}
+
+impl Matcher {
+    /// Builds over `keys` (flat, `dim` per row). A k-d tree where `backend` asks for one and
+    /// the dimension has a tree type; brute force otherwise.
+    pub fn new(keys: Vec<f32>, dim: usize, backend: KnnBackend) -> Matcher {
+        let tree = match backend {
+            KnnBackend::KdTree => Tree::build(&keys, dim),
+            KnnBackend::BruteForce => None,
+        };
+        Matcher { dim, keys, tree }
+    }
+
+    pub fn len(&self) -> usize {
+        self.keys.len() / self.dim
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    pub fn uses_tree(&self) -> bool {
+        self.tree.is_some()
+    }
+
+    /// The k nearest keys to `q`: (squared distance, key index), nearest first.
+    pub fn nearest(&self, q: &[f32], k: usize) -> Vec<(f32, usize)> {
+        let k = k.min(self.len());
+        let Some(nz) = NonZero::new(k) else { return vec![] };
+        match &self.tree {
+            Some(t) => t.query(q, nz),
+            None => self.brute_force(q, k),
+        }
+    }
+
+    /// Exhaustive search: the reference.
+    pub fn brute_force(&self, q: &[f32], k: usize) -> Vec<(f32, usize)> {
+        let mut all: Vec<(f32, usize)> = self
+            .keys
+            .chunks_exact(self.dim)
+            .enumerate()
+            .map(|(i, key)| (key.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>(), i))
+            .collect();
+        let k = k.min(all.len());
+        if k == 0 {
+            return vec![];
+        }
+        all.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all.truncate(k);
+        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all
+    }
+
+    /// Key row i.
+    pub fn key(&self, i: usize) -> &[f32] {
+        &self.keys[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::seed::Rng32;
+
+    #[test]
+    fn kd_tree_agrees_with_brute_force() {
+        for dim in [19, 22, 35, 38] {
+            let mut rng = Rng32::from_seed(dim as u64);
+            let keys: Vec<f32> = (0..2000 * dim).map(|_| rng.normal()).collect();
+            let m = Matcher::new(keys.clone(), dim, KnnBackend::KdTree);
+            assert!(m.uses_tree());
+            for qi in 0..50 {
+                // Half the queries near a key (as SSIL's are), half anywhere.
+                let q: Vec<f32> = if qi % 2 == 0 {
+                    m.key(qi * 7).iter().map(|v| v + 0.05 * rng.normal()).collect()
+                } else {
+                    (0..dim).map(|_| 2.0 * rng.normal()).collect()
+                };
+                let tree = m.nearest(&q, 5);
+                let brute = m.brute_force(&q, 5);
+                assert_eq!(tree.len(), 5);
+                // Distances must agree; indices may differ only between tied keys.
+                for (a, b) in tree.iter().zip(&brute) {
+                    assert!((a.0 - b.0).abs() <= 1e-4 * b.0.max(1.0), "dim {dim}: {tree:?} vs {brute:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn worked_example_and_small_sets() {
+        let keys = vec![0.0, 0.0, 1.0, 0.0, 0.0, 2.0, 5.0, 5.0];
+        let m = Matcher::new(keys, 2, KnnBackend::BruteForce);
+        // From (0.9, 0.1): key 1 at (1, 0) is 0.01 + 0.01 away, key 0 at (0, 0) 0.81 + 0.01.
+        let near = m.nearest(&[0.9, 0.1], 2);
+        assert_eq!(near.iter().map(|n| n.1).collect::<Vec<_>>(), vec![1, 0]);
+        assert!((near[0].0 - 0.02).abs() < 1e-6 && (near[1].0 - 0.82).abs() < 1e-6);
+        assert_eq!(m.nearest(&[0.0, 0.0], 10).len(), 4, "k capped at the number of keys");
+    }
+}

@@ -1,0 +1,160 @@
+//! The actor and critic networks on candle: 4 linear layers (3 hidden of 256, ReLU), PyTorch's
+//! default initialisation drawn from our own seeded RNG, Polyak targets.
+
+use candle_core::{DType, Device, Result, Tensor, Var};
+
+use crate::seed::Rng32;
+
+/// A multilayer perceptron: Linear-ReLU-...-Linear. Weights are [out, in] as in PyTorch.
+#[derive(Debug)]
+pub struct Mlp {
+    pub layers: Vec<(Var, Var)>,
+}
+
+impl Mlp {
+    /// Layer sizes, e.g. [22, 256, 256, 256, 5]. Weights and biases ~ U(±1/sqrt(fan_in)).
+    pub fn new(sizes: &[usize], rng: &mut Rng32, device: &Device) -> Result<Mlp> {
+        let mut layers = vec![];
+        for w in sizes.windows(2) {
+            let (fan_in, fan_out) = (w[0], w[1]);
+            let bound = 1.0 / (fan_in as f32).sqrt();
+            let draw = |n: usize, rng: &mut Rng32| -> Vec<f32> {
+                (0..n).map(|_| rng.uniform(-bound, bound)).collect()
+            };
+            let weight = Tensor::from_vec(draw(fan_in * fan_out, rng), (fan_out, fan_in), device)?;
+            let bias = Tensor::from_vec(draw(fan_out, rng), fan_out, device)?;
+            layers.push((Var::from_tensor(&weight)?, Var::from_tensor(&bias)?));
+        }
+        Ok(Mlp { layers })
+    }
+
+    /// An independent copy (the target network at start).
+    pub fn duplicate(&self) -> Result<Mlp> {
+        let copy = |v: &Var| Var::from_tensor(&v.as_tensor().copy()?);
+        Ok(Mlp { layers: self.layers.iter().map(|(w, b)| Ok((copy(w)?, copy(b)?))).collect::<Result<_>>()? })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        let last = self.layers.len() - 1;
+        for (i, (w, b)) in self.layers.iter().enumerate() {
+            h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
+            if i < last {
+                h = h.relu()?;
+            }
+        }
+        Ok(h)
+    }
+
+    pub fn vars(&self) -> Vec<Var> {
+        self.layers.iter().flat_map(|(w, b)| [w.clone(), b.clone()]).collect()
+    }
+
+    /// target <- (1 - tau) target + tau source, for every parameter.
+    pub fn polyak_from(&self, source: &Mlp, tau: f64) -> Result<()> {
+        for (t, s) in self.vars().iter().zip(source.vars()) {
+            let next = ((t.as_tensor() * (1.0 - tau))? + (s.as_tensor() * tau)?)?;
+            t.set(&next)?;
+        }
+        Ok(())
+    }
+
+    /// Parameters as flat f32 vectors, in `vars()` order.
+    pub fn to_vecs(&self) -> Result<Vec<Vec<f32>>> {
+        self.vars().iter().map(|v| v.as_tensor().flatten_all()?.to_vec1::<f32>()).collect()
+    }
+
+    /// Overwrites every parameter from flat vectors in `vars()` order.
+    pub fn load_vecs(&self, values: &[Vec<f32>]) -> Result<()> {
+        for (v, x) in self.vars().iter().zip(values) {
+            v.set(&Tensor::from_slice(x, v.shape(), v.device())?)?;
+        }
+        Ok(())
+    }
+
+    /// Parameter shapes in `vars()` order.
+    pub fn shapes(&self) -> Vec<Vec<usize>> {
+        self.vars().iter().map(|v| v.dims().to_vec()).collect()
+    }
+}
+
+/// Adam (Kingma & Ba), the same update as candle-nn's AdamW with no weight decay; written
+/// here because exact resume needs the moments, which candle-nn keeps private.
+#[derive(Debug)]
+pub struct Adam {
+    pub vars: Vec<Var>,
+    pub m: Vec<Var>,
+    pub v: Vec<Var>,
+    pub t: u64,
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+}
+
+impl Adam {
+    pub fn new(vars: Vec<Var>, lr: f64) -> Result<Adam> {
+        let zeros = |v: &Var| Var::zeros(v.shape(), DType::F32, v.device());
+        let m = vars.iter().map(zeros).collect::<Result<_>>()?;
+        let v = vars.iter().map(zeros).collect::<Result<_>>()?;
+        Ok(Adam { vars, m, v, t: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 })
+    }
+
+    pub fn step(&mut self, grads: &candle_core::backprop::GradStore) -> Result<()> {
+        self.t += 1;
+        let scale_m = 1.0 / (1.0 - self.beta1.powi(self.t as i32));
+        let scale_v = 1.0 / (1.0 - self.beta2.powi(self.t as i32));
+        for ((theta, m), v) in self.vars.iter().zip(&self.m).zip(&self.v) {
+            let Some(g) = grads.get(theta) else { continue };
+            let next_m = ((m.as_tensor() * self.beta1)? + (g * (1.0 - self.beta1))?)?;
+            let next_v = ((v.as_tensor() * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
+            let step = ((&next_m * scale_m)? / ((&next_v * scale_v)?.sqrt()? + self.eps)?)?;
+            theta.set(&(theta.as_tensor() - (step * self.lr)?)?)?;
+            m.set(&next_m)?;
+            v.set(&next_v)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn init_bounds_shapes_and_seed() {
+        let dev = Device::Cpu;
+        let a = Mlp::new(&[4, 8, 2], &mut Rng32::from_seed(1), &dev).unwrap();
+        let b = Mlp::new(&[4, 8, 2], &mut Rng32::from_seed(1), &dev).unwrap();
+        assert_eq!(a.shapes(), vec![vec![8, 4], vec![8], vec![2, 8], vec![2]]);
+        assert_eq!(a.to_vecs().unwrap(), b.to_vecs().unwrap());
+        let w0 = &a.to_vecs().unwrap()[0];
+        assert!(w0.iter().all(|w| w.abs() <= 0.5), "1/sqrt(4)");
+        assert!(w0.iter().any(|w| w.abs() > 0.3));
+    }
+
+    #[test]
+    fn polyak_worked_numbers() {
+        let dev = Device::Cpu;
+        let src = Mlp::new(&[1, 1], &mut Rng32::from_seed(1), &dev).unwrap();
+        let tgt = Mlp::new(&[1, 1], &mut Rng32::from_seed(2), &dev).unwrap();
+        src.load_vecs(&[vec![1.0], vec![2.0]]).unwrap();
+        tgt.load_vecs(&[vec![0.0], vec![4.0]]).unwrap();
+        tgt.polyak_from(&src, 0.25).unwrap();
+        assert_eq!(tgt.to_vecs().unwrap(), vec![vec![0.25], vec![3.5]]);
+    }
+
+    #[test]
+    fn adam_first_step_moves_by_lr() {
+        // With bias correction the first Adam step is lr * sign(g) (up to eps).
+        let dev = Device::Cpu;
+        let net = Mlp::new(&[1, 1], &mut Rng32::from_seed(3), &dev).unwrap();
+        net.load_vecs(&[vec![1.0], vec![0.0]]).unwrap();
+        let mut opt = Adam::new(net.vars(), 0.1).unwrap();
+        let x = Tensor::new(&[[2.0f32]], &dev).unwrap();
+        let loss = net.forward(&x).unwrap().sqr().unwrap().sum_all().unwrap();
+        opt.step(&loss.backward().unwrap()).unwrap();
+        let p = net.to_vecs().unwrap();
+        assert!((p[0][0] - 0.9).abs() < 1e-6 && (p[1][0] + 0.1).abs() < 1e-6, "{p:?}");
+    }
+}

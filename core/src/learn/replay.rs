@@ -1,0 +1,188 @@
+//! Replay of whole episodes with HER "future" relabelling (ac-ssil.md; DEX's HERSampler).
+//!
+//! Storage per episode: obs[T+1], ag[T+1], g[T], actions[T], with T = 50, flat in f32.
+//! Sampling: an episode uniformly, t ~ U{0..T-1}; with probability p = 0.8 the goal becomes
+//! ag[t'] with t' = t + 1 + floor(U * (T - t)), so t' ∈ [t+1, T]: with t = 3 and T = 50 the
+//! future goal is drawn from ag[4..=50]. The reward is recomputed with the task's rule on
+//! (ag[t+1], g).
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::{compute_reward, Task, MAX_STEPS};
+use crate::seed::Rng32;
+
+const T: usize = MAX_STEPS;
+
+/// One episode as the learner sees it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Episode {
+    /// [T+1, O]
+    pub obs: Vec<f32>,
+    /// [T+1, 3]
+    pub ag: Vec<f32>,
+    /// [T, 3]
+    pub g: Vec<f32>,
+    /// [T, A]
+    pub actions: Vec<f32>,
+}
+
+/// A sampled minibatch, row-major.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Batch {
+    pub obs: Vec<f32>,
+    pub obs_next: Vec<f32>,
+    pub goal: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Replay {
+    pub task: Task,
+    /// Capacity in episodes.
+    pub capacity: usize,
+    pub size: usize,
+    /// Episodes stored so far (FIFO while filling, then a random slot is replaced, as DEX).
+    pub stored: u64,
+    pub obs: Vec<f32>,
+    pub ag: Vec<f32>,
+    pub g: Vec<f32>,
+    pub actions: Vec<f32>,
+}
+
+impl Replay {
+    /// `capacity_transitions` / 50 episodes.
+    pub fn new(task: Task, capacity_transitions: usize) -> Replay {
+        let capacity = (capacity_transitions / T).max(1);
+        Replay { task, capacity, size: 0, stored: 0, obs: vec![], ag: vec![], g: vec![], actions: vec![] }
+    }
+
+    fn dims(&self) -> (usize, usize) {
+        (self.task.obs_dim(), self.task.act_dim())
+    }
+
+    pub fn store(&mut self, ep: &Episode, rng: &mut Rng32) {
+        let (o, a) = self.dims();
+        let slot = if self.size < self.capacity {
+            self.size += 1;
+            self.obs.extend_from_slice(&ep.obs);
+            self.ag.extend_from_slice(&ep.ag);
+            self.g.extend_from_slice(&ep.g);
+            self.actions.extend_from_slice(&ep.actions);
+            None
+        } else {
+            Some(rng.below(self.capacity as u32) as usize)
+        };
+        if let Some(i) = slot {
+            self.obs[i * (T + 1) * o..(i + 1) * (T + 1) * o].copy_from_slice(&ep.obs);
+            self.ag[i * (T + 1) * 3..(i + 1) * (T + 1) * 3].copy_from_slice(&ep.ag);
+            self.g[i * T * 3..(i + 1) * T * 3].copy_from_slice(&ep.g);
+            self.actions[i * T * a..(i + 1) * T * a].copy_from_slice(&ep.actions);
+        }
+        self.stored += 1;
+    }
+
+    /// Draws (episode, t, t_goal) index triples; t_goal = None keeps the episode's goal.
+    pub fn sample_indices(size: usize, n: usize, future_p: f32, rng: &mut Rng32) -> Vec<(usize, usize, Option<usize>)> {
+        (0..n)
+            .map(|_| {
+                let e = rng.below(size as u32) as usize;
+                let t = rng.below(T as u32) as usize;
+                let future = (rng.unit() < future_p).then(|| future_index(t, rng.unit()));
+                (e, t, future)
+            })
+            .collect()
+    }
+
+    /// A HER-relabelled minibatch of `n` transitions.
+    pub fn sample(&self, n: usize, future_p: f32, rng: &mut Rng32) -> Batch {
+        let (o, a) = self.dims();
+        let mut b = Batch::default();
+        for (e, t, future) in Self::sample_indices(self.size, n, future_p, rng) {
+            let at = |t: usize| e * (T + 1) + t;
+            b.obs.extend_from_slice(&self.obs[at(t) * o..(at(t) + 1) * o]);
+            b.obs_next.extend_from_slice(&self.obs[at(t + 1) * o..(at(t + 1) + 1) * o]);
+            b.actions.extend_from_slice(&self.actions[(e * T + t) * a..(e * T + t + 1) * a]);
+            let goal: [f32; 3] = match future {
+                Some(tf) => self.ag[at(tf) * 3..at(tf) * 3 + 3].try_into().expect("3"),
+                None => self.g[(e * T + t) * 3..(e * T + t) * 3 + 3].try_into().expect("3"),
+            };
+            let ag_next: [f32; 3] = self.ag[at(t + 1) * 3..at(t + 1) * 3 + 3].try_into().expect("3");
+            b.rewards.push(compute_reward(&ag_next, &goal, self.task));
+            b.goal.extend_from_slice(&goal);
+        }
+        b
+    }
+}
+
+/// t' = t + 1 + floor(u * (T - t)) ∈ [t+1, T] for u ∈ [0, 1).
+pub fn future_index(t: usize, u: f32) -> usize {
+    (t + 1 + (u * (T - t) as f32) as usize).min(T)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn future_index_worked_numbers() {
+        // t = 3, T = 50: u = 0 gives 4, u -> 1 gives 50.
+        assert_eq!(future_index(3, 0.0), 4);
+        assert_eq!(future_index(3, 0.999_999), 50);
+        assert_eq!(future_index(3, 0.5), 3 + 1 + 23);
+        assert_eq!(future_index(49, 0.7), 50, "the last step can only look at the final state");
+    }
+
+    fn toy_episode(k: f32, task: Task) -> Episode {
+        let (o, a) = (task.obs_dim(), task.act_dim());
+        Episode {
+            obs: (0..(T + 1) * o).map(|i| k + (i / o) as f32).collect(),
+            ag: (0..(T + 1) * 3).map(|i| k + (i / 3) as f32).collect(),
+            g: vec![-1000.0; T * 3],
+            actions: (0..T * a).map(|i| (i / a) as f32).collect(),
+        }
+    }
+
+    #[test]
+    fn her_batch_is_consistent() {
+        let task = Task::NeedlePick;
+        let mut r = Replay::new(task, 500);
+        let mut rng = Rng32::from_seed(4);
+        for k in 0..3 {
+            r.store(&toy_episode(1000.0 * k as f32, task), &mut rng);
+        }
+        let b = r.sample(2000, 0.8, &mut rng);
+        let mut relabelled = 0;
+        for i in 0..2000 {
+            let obs = b.obs[i * 19];
+            let next = b.obs_next[i * 19];
+            assert_eq!(next, obs + 1.0, "s' follows s");
+            let t = (obs % 1000.0) as usize;
+            assert_eq!(b.actions[i * 5], t as f32);
+            let g = b.goal[i * 3];
+            if g != -1000.0 {
+                relabelled += 1;
+                let tf = (g % 1000.0) as usize;
+                assert!(tf > t && tf <= T, "future goal from t+1..=T");
+                // The goal equals ag[t+1] exactly when t' = t + 1: reward 0 then, else -1.
+                assert_eq!(b.rewards[i], if tf == t + 1 { 0.0 } else { -1.0 });
+            } else {
+                assert_eq!(b.rewards[i], -1.0);
+            }
+        }
+        let p = relabelled as f64 / 2000.0;
+        assert!((p - 0.8).abs() < 0.03, "relabelled fraction {p}");
+    }
+
+    #[test]
+    fn full_buffer_replaces_a_random_slot() {
+        let task = Task::GauzeRetrieve;
+        let mut r = Replay::new(task, 100); // 2 episodes
+        let mut rng = Rng32::from_seed(5);
+        for k in 0..5 {
+            r.store(&toy_episode(k as f32 * 1000.0, task), &mut rng);
+        }
+        assert_eq!((r.size, r.stored), (2, 5));
+        assert_eq!(r.obs.len(), 2 * 51 * 19);
+    }
+}

@@ -1,0 +1,289 @@
+//! `acssil train`: the training loop with its run folder (config, command line, git revision,
+//! metrics.csv, checkpoints, policy.safetensors) and exact resume.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use acssil_core::config::{Config, Method};
+use acssil_core::demos::StateDemos;
+use acssil_core::env::Task;
+use acssil_core::learn::agent::{evaluate, EpisodeOutcome, Trainer, UpdateStats};
+use anyhow::{bail, Context};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::checkpoint;
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Task (default needle-pick).
+    #[arg(long)]
+    task: Option<Task>,
+    /// base-ac, actor-ssil or ac-ssil (default ac-ssil).
+    #[arg(long)]
+    method: Option<Method>,
+    /// Master seed (default 1).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Env steps in all (default 150000); with --resume, the new total.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Demo file (default: the shipped assets/demos/<task>.safetensors).
+    #[arg(long)]
+    demos: Option<PathBuf>,
+    /// A TOML config; any field may be left out.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one config key, e.g. --set ssil.k_neighbours=10 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Run folder (default runs/<task>/<method>/s<seed>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this folder from its checkpoint.
+    #[arg(long, conflicts_with_all = ["task", "method", "seed", "demos", "config", "set", "out"])]
+    resume: Option<PathBuf>,
+}
+
+/// The shipped demos for `task`, or the given file; refuses files for other tasks.
+pub fn load_demos(task: Task, path: Option<&Path>) -> anyhow::Result<StateDemos> {
+    let path = match path {
+        Some(p) => p.to_path_buf(),
+        None => {
+            let rel = PathBuf::from(format!("assets/demos/{}.safetensors", task.name()));
+            if rel.exists() {
+                rel
+            } else {
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(&rel)
+            }
+        }
+    };
+    let bytes = std::fs::read(&path).with_context(|| format!("reading demos {}", path.display()))?;
+    acssil_core::io::demos::load_state_demos(&bytes, task).with_context(|| format!("demos {}", path.display()))
+}
+
+/// Applies `key=value` to the config through its TOML form, so unknown keys are refused.
+fn apply_set(cfg: &Config, assignment: &str) -> anyhow::Result<Config> {
+    let (key, value) = assignment.split_once('=').with_context(|| format!("--set {assignment:?}: expected KEY=VALUE"))?;
+    let mut root = toml::Value::try_from(cfg)?;
+    let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|t| t.get("v").cloned())
+        .unwrap_or_else(|| toml::Value::String(value.to_string()));
+    let mut node = &mut root;
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let table = node.as_table_mut().with_context(|| format!("--set {key}: '{part}' is not a section"))?;
+        if i + 1 == parts.len() {
+            if !table.contains_key(*part) {
+                bail!("--set {key}: unknown config key '{part}'");
+            }
+            table.insert(part.to_string(), parsed.clone());
+            break;
+        }
+        node = table.get_mut(*part).with_context(|| format!("--set {key}: unknown config section '{part}'"))?;
+    }
+    root.try_into().with_context(|| format!("--set {assignment}"))
+}
+
+fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
+    let mut cfg = match &args.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("config {}", p.display()))?
+        }
+        None => Config::default(),
+    };
+    if let Some(t) = args.task {
+        cfg.task = t;
+    }
+    if let Some(m) = args.method {
+        cfg.method = m;
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    if let Some(s) = args.steps {
+        cfg.train.steps = s;
+    }
+    for s in &args.set {
+        cfg = apply_set(&cfg, s)?;
+    }
+    let t = &cfg.train;
+    let log_steps = t.log_every_episodes * 50;
+    if log_steps == 0 || t.checkpoint_every % log_steps != 0 || t.eval_every % log_steps != 0 {
+        bail!("train.checkpoint_every and train.eval_every must be multiples of train.log_every_episodes * 50 ({log_steps})");
+    }
+    Ok(cfg)
+}
+
+const HEADER: &str = "step,episode,kind,train/success_rate,eval/success_rate,eval/return,train/critic_loss,train/actor_loss,train/q_mean,train/ssil_distance,perf/knn_ms,perf/env_steps_per_s,perf/update_steps_per_s";
+
+/// Sums over one logging window of episodes.
+#[derive(Default)]
+struct Window {
+    episodes: u64,
+    successes: u64,
+    updated: u64,
+    stats: UpdateStats,
+    updates: u64,
+    rollout_s: f64,
+    update_s: f64,
+}
+
+impl Window {
+    fn add(&mut self, o: &EpisodeOutcome) {
+        self.episodes += 1;
+        self.successes += o.success as u64;
+        self.rollout_s += o.rollout_seconds;
+        self.update_s += o.update_seconds;
+        if let Some(s) = o.update {
+            self.updated += 1;
+            self.updates += o.updates as u64;
+            self.stats.critic_loss += s.critic_loss;
+            self.stats.actor_loss += s.actor_loss;
+            self.stats.q_mean += s.q_mean;
+            self.stats.ssil_distance += s.ssil_distance;
+            self.stats.knn_seconds += s.knn_seconds;
+        }
+    }
+
+    fn row(&self, step: u64, episode: u64) -> String {
+        let n = self.updated.max(1) as f32;
+        let mean = |v: f32| if self.updated == 0 { String::new() } else { format!("{}", v / n) };
+        format!(
+            "{step},{episode},train,{},,,{},{},{},{},{:.4},{:.1},{:.1}",
+            self.successes as f64 / self.episodes.max(1) as f64,
+            mean(self.stats.critic_loss),
+            mean(self.stats.actor_loss),
+            mean(self.stats.q_mean),
+            mean(self.stats.ssil_distance),
+            self.stats.knn_seconds * 1e3 / self.updates.max(1) as f64,
+            (self.episodes * 50) as f64 / self.rollout_s.max(1e-9),
+            self.updates as f64 / self.update_s.max(1e-9),
+        )
+    }
+}
+
+fn git_revision() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+pub fn run(args: TrainArgs) -> anyhow::Result<()> {
+    let (dir, mut trainer, mut rows, demos_path) = match &args.resume {
+        Some(dir) => {
+            let run: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(dir.join("run.json")).with_context(|| format!("{} is not a run folder", dir.display()))?,
+            )?;
+            let demos_path = run["demos"].as_str().map(PathBuf::from);
+            let (mut trainer, rows) = checkpoint::load(&dir.join("checkpoint.safetensors"), |cfg| {
+                cfg.method.uses_demos().then(|| load_demos(cfg.task, demos_path.as_deref())).transpose()
+            })?;
+            if let Some(s) = args.steps {
+                trainer.agent.cfg.train.steps = s;
+            }
+            truncate_metrics(&dir.join("metrics.csv"), rows)?;
+            (dir.clone(), trainer, rows, demos_path)
+        }
+        None => {
+            let cfg = resolve_config(&args)?;
+            let dir = args.out.clone().unwrap_or_else(|| {
+                PathBuf::from(format!("runs/{}/{}/s{}", cfg.task.name(), cfg.method.name(), cfg.seed))
+            });
+            if dir.join("checkpoint.safetensors").exists() || dir.join("metrics.csv").exists() {
+                bail!("{} already holds a run; continue it with --resume {0}, or pick another --out", dir.display());
+            }
+            let demos = cfg.method.uses_demos().then(|| load_demos(cfg.task, args.demos.as_deref())).transpose()?;
+            let trainer = Trainer::new(&cfg, demos)?;
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            let run = serde_json::json!({
+                "command": std::env::args().collect::<Vec<_>>(),
+                "git_revision": git_revision(),
+                "demos": args.demos.as_ref().map(|p| p.display().to_string()),
+            });
+            crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
+            crate::write_atomically(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
+            std::fs::write(dir.join("metrics.csv"), format!("{HEADER}\n"))?;
+            (dir, trainer, 1, args.demos.clone())
+        }
+    };
+    let _ = demos_path;
+    let cfg = trainer.cfg().clone();
+    let mut metrics = std::fs::OpenOptions::new().append(true).open(dir.join("metrics.csv"))?;
+    let start = Instant::now();
+    let clock = move || start.elapsed().as_secs_f64();
+    let bar = ProgressBar::new(cfg.train.steps);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} steps {msg} ETA {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("{} {} s{}", cfg.task, cfg.method, cfg.seed));
+    bar.set_position(trainer.env_steps);
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut window = Window::default();
+    let mut last_eval = String::from("-");
+    let started_at = trainer.env_steps;
+    while !trainer.done() {
+        let outcome = trainer.train_episode(&clock)?;
+        window.add(&outcome);
+        let step = trainer.env_steps;
+        bar.set_position(step);
+        if trainer.episodes % cfg.train.log_every_episodes == 0 {
+            writeln!(metrics, "{}", window.row(step, trainer.episodes))?;
+            rows += 1;
+            let rate = (step - started_at) as f64 / clock().max(1e-9);
+            let msg = format!(
+                "{:.0} steps/s, train success {:.2}, eval {}",
+                rate,
+                window.successes as f64 / window.episodes.max(1) as f64,
+                last_eval
+            );
+            bar.set_message(msg.clone());
+            if !tty {
+                eprintln!("{} step {step}/{}: {msg}", bar.prefix(), cfg.train.steps);
+            }
+            window = Window::default();
+        }
+        let at_end = trainer.done();
+        if step % cfg.train.eval_every == 0 || (at_end && step % cfg.train.eval_every != 0) {
+            let policy = trainer.agent.policy(step)?;
+            let (sr, ret) = evaluate(&policy, cfg.train.eval_episodes, cfg.seed);
+            writeln!(metrics, "{step},{},eval,,{sr},{ret},,,,,,,", trainer.episodes)?;
+            rows += 1;
+            last_eval = format!("{sr:.2}");
+            if !tty {
+                eprintln!("{} step {step}: eval success {sr:.2}, return {ret:.1}", bar.prefix());
+            }
+        }
+        if step % cfg.train.checkpoint_every == 0 || at_end {
+            metrics.flush()?;
+            checkpoint::save(&dir.join("checkpoint.safetensors"), &trainer, rows)?;
+        }
+    }
+    bar.finish_and_clear();
+    let policy = trainer.agent.policy(trainer.env_steps)?;
+    crate::write_atomically(&dir.join("policy.safetensors"), &acssil_core::io::policy::to_bytes(&policy)?)?;
+    eprintln!(
+        "{}: {} steps in {:.0} s, final eval {last_eval}; run folder {}",
+        bar.prefix(),
+        trainer.env_steps,
+        clock(),
+        dir.display()
+    );
+    Ok(())
+}
+
+/// Keeps the first `rows` lines (header included) of metrics.csv: what the checkpoint saw.
+fn truncate_metrics(path: &Path, rows: usize) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let kept: Vec<&str> = text.lines().take(rows).collect();
+    crate::write_atomically(path, (kept.join("\n") + "\n").as_bytes())
+}
