@@ -31,6 +31,12 @@ if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; the
   apt-get install -y -qq chromium chromium-driver >/dev/null
 fi
 
+# The Python reader test of exported policies (tests/python) needs numpy and safetensors.
+if ! python3 -c "import numpy, safetensors" 2>/dev/null; then
+  log "installing numpy and safetensors from PyPI"
+  python3 -m pip install --quiet --disable-pip-version-check numpy safetensors
+fi
+
 if [ -f package-lock.json ]; then
   npm ci --no-audit --no-fund --loglevel=error
 else

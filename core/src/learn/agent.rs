@@ -216,16 +216,6 @@ impl Agent {
         Ok((labels, knn))
     }
 
-    /// d(a, b) per row, as a [B, 1] tensor.
-    fn distance(&self, a: &Tensor, b: &Tensor) -> Result<Tensor> {
-        let sq = (a - b)?.sqr()?.sum_keepdim(D::Minus1)?;
-        Ok(match self.cfg.ssil.distance {
-            ActionDistance::SquaredMean => (sq / self.task().act_dim() as f64)?,
-            // The epsilon keeps the gradient finite where the two actions coincide.
-            ActionDistance::Euclidean => (sq + 1e-12)?.sqrt()?,
-        })
-    }
-
     /// One gradient iteration: critic step, actor step, Polyak on both targets.
     pub fn update(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, now: &dyn Fn() -> f64) -> Result<UpdateStats> {
         let cfg = &self.cfg;
@@ -245,16 +235,16 @@ impl Agent {
 
         // Critic, eq. 9: y = clamp(r + γ (Q'(s', a') - α d(a', a_SSIL(s'))), -clip, 0), a' = π'(s').
         let a2 = self.actor_target.forward(&s2)?.tanh()?;
-        let mut q2 = self.critic_target.forward(&Tensor::cat(&[&s2, &a2], 1)?)?;
-        let clip = if ssil_critic {
+        let q2 = self.critic_target.forward(&Tensor::cat(&[&s2, &a2], 1)?)?;
+        let labels2 = if ssil_critic {
             let (labels2, t) = self.pseudo_labels(&s2_rows, now)?;
             knn_seconds += t;
-            q2 = (q2 - (self.distance(&a2, &labels2)? * alpha)?)?;
-            cfg.ssil.critic_clip
+            Some(labels2)
         } else {
-            cfg.ddpg.clip_return
+            None
         };
-        let y = ((q2 * cfg.ddpg.gamma as f64)? + r)?.clamp(-clip, 0.0)?.detach();
+        let clip = if ssil_critic { cfg.ssil.critic_clip } else { cfg.ddpg.clip_return };
+        let y = critic_target(&r, &q2, labels2.as_ref().map(|l| (&a2, l)), cfg.ddpg.gamma, alpha, clip, cfg.ssil.distance)?;
         let q = self.critic.forward(&Tensor::cat(&[&s, &a], 1)?)?;
         let critic_loss = (q - y)?.sqr()?.mean_all()?;
         let critic_loss_v = finite("critic loss", critic_loss.to_scalar::<f32>()?, env_step)?;
@@ -263,16 +253,16 @@ impl Agent {
         // Actor, eq. 8: -mean Q(s, π(s)) + α mean d(π(s), a_SSIL(s)) + λ mean π(s)².
         let pi = self.actor.forward(&s)?.tanh()?;
         let q_pi = self.critic.forward(&Tensor::cat(&[&s, &pi], 1)?)?;
-        let q_mean = q_pi.mean_all()?;
-        let mut actor_loss = ((pi.sqr()?.mean_all()? * cfg.ddpg.action_l2 as f64)? - &q_mean)?;
-        let mut ssil_distance = 0.0;
-        if ssil_actor {
+        let labels = if ssil_actor {
             let (labels, t) = self.pseudo_labels(&s_rows, now)?;
             knn_seconds += t;
-            let dist = self.distance(&pi, &labels)?.mean_all()?;
-            ssil_distance = dist.to_scalar::<f32>()?;
-            actor_loss = (actor_loss + (dist * alpha)?)?;
-        }
+            Some(labels)
+        } else {
+            None
+        };
+        let terms = actor_loss(&q_pi, &pi, labels.as_ref(), cfg.ddpg.action_l2, alpha, cfg.ssil.distance)?;
+        let (actor_loss, q_mean) = (terms.total, terms.q_mean);
+        let ssil_distance = terms.ssil_distance.map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
         let actor_loss_v = finite("actor loss", actor_loss.to_scalar::<f32>()?, env_step)?;
         self.actor_opt.step(&actor_loss.backward()?)?;
 
@@ -286,6 +276,62 @@ impl Agent {
             knn_seconds,
         })
     }
+}
+
+/// d(a, b) per row as a [B, 1] tensor: ||a - b||² / A, or ||a - b||₂.
+pub fn action_distance(a: &Tensor, b: &Tensor, kind: ActionDistance) -> Result<Tensor> {
+    let sq = (a - b)?.sqr()?.sum_keepdim(D::Minus1)?;
+    Ok(match kind {
+        ActionDistance::SquaredMean => (sq / a.dim(D::Minus1)? as f64)?,
+        // The epsilon keeps the gradient finite where the two actions coincide.
+        ActionDistance::Euclidean => (sq + 1e-12)?.sqrt()?,
+    })
+}
+
+/// The critic's regression target, eq. 9 (no gradient):
+/// y = clamp(r + γ (Q'(s', a') - α d(a', a_SSIL(s'))), -clip, 0); without the SSIL pair,
+/// Base AC's y = clamp(r + γ Q'(s', a'), -clip, 0). No done mask: episodes end by time limit.
+pub fn critic_target(
+    r: &Tensor,
+    q_next: &Tensor,
+    ssil: Option<(&Tensor, &Tensor)>,
+    gamma: f32,
+    alpha: f64,
+    clip: f32,
+    kind: ActionDistance,
+) -> Result<Tensor> {
+    let mut q = q_next.clone();
+    if let Some((a_next, labels_next)) = ssil {
+        q = (q - (action_distance(a_next, labels_next, kind)? * alpha)?)?;
+    }
+    Ok(((q * gamma as f64)? + r)?.clamp(-clip, 0.0)?.detach())
+}
+
+/// The actor's loss terms, eq. 8.
+pub struct ActorLoss {
+    /// -mean Q(s, π(s)) + λ mean π(s)² + α mean d(π(s), a_SSIL(s)).
+    pub total: Tensor,
+    pub q_mean: Tensor,
+    pub ssil_distance: Option<Tensor>,
+}
+
+pub fn actor_loss(
+    q_pi: &Tensor,
+    pi: &Tensor,
+    labels: Option<&Tensor>,
+    action_l2: f32,
+    alpha: f64,
+    kind: ActionDistance,
+) -> Result<ActorLoss> {
+    let q_mean = q_pi.mean_all()?;
+    let mut total = ((pi.sqr()?.mean_all()? * action_l2 as f64)? - &q_mean)?;
+    let mut ssil_distance = None;
+    if let Some(labels) = labels {
+        let d = action_distance(pi, labels, kind)?.mean_all()?;
+        total = (total + (&d * alpha)?)?;
+        ssil_distance = Some(d);
+    }
+    Ok(ActorLoss { total, q_mean, ssil_distance })
 }
 
 fn finite(what: &'static str, value: f32, step: u64) -> Result<f32> {

@@ -1,0 +1,168 @@
+//! The learner's maths with worked numbers, the SSIL labels against a by-hand computation,
+//! and a probe problem that DDPG must solve.
+
+use acssil_core::config::{ActionDistance, Config, Method};
+use acssil_core::demos::collect;
+use acssil_core::env::{Task, MAX_STEPS};
+use acssil_core::learn::agent::{action_distance, actor_loss, critic_target, Agent};
+use acssil_core::learn::replay::{Episode, Replay};
+use acssil_core::seed::Rng32;
+use candle_core::{Device, Tensor};
+
+fn t2(rows: &[&[f32]]) -> Tensor {
+    let cols = rows[0].len();
+    let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
+    Tensor::from_vec(flat, (rows.len(), cols), &Device::Cpu).unwrap()
+}
+
+fn col(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+#[test]
+fn action_distances_worked_numbers() {
+    let a = t2(&[&[1.0, 0.0], &[0.5, 0.5]]);
+    let b = t2(&[&[0.0, 0.0], &[0.5, -0.5]]);
+    // ||(1, 0)||² / 2 = 0.5; ||(0, 1)||² / 2 = 0.5. Euclidean: 1 and 1.
+    assert_eq!(col(&action_distance(&a, &b, ActionDistance::SquaredMean).unwrap()), vec![0.5, 0.5]);
+    let e = col(&action_distance(&a, &b, ActionDistance::Euclidean).unwrap());
+    assert!((e[0] - 1.0).abs() < 1e-5 && (e[1] - 1.0).abs() < 1e-5);
+}
+
+#[test]
+fn critic_target_worked_numbers() {
+    let r = t2(&[&[-1.0], &[0.0], &[-1.0]]);
+    let q2 = t2(&[&[-10.0], &[5.0], &[-600.0]]);
+    // Base AC: y = clamp(r + 0.99 q', -100, 0): -10.9, 0 (clamped from 4.95), -100.
+    let y = col(&critic_target(&r, &q2, None, 0.99, 5.0, 100.0, ActionDistance::SquaredMean).unwrap());
+    assert!((y[0] + 10.9).abs() < 1e-5 && y[1] == 0.0 && y[2] == -100.0, "{y:?}");
+    // AC-SSIL: the penalty α d(a', a_SSIL(s')) sits inside the discount, clip 500.
+    let a2 = t2(&[&[1.0, 0.0], &[0.0, 0.0], &[0.0, 0.0]]);
+    let labels = t2(&[&[0.0, 0.0], &[0.0, 0.0], &[0.0, 0.0]]);
+    let y = col(&critic_target(&r, &q2, Some((&a2, &labels)), 0.99, 5.0, 500.0, ActionDistance::SquaredMean).unwrap());
+    // Row 0: -1 + 0.99 (-10 - 5 * 0.5) = -13.375; row 2: -1 + 0.99 * -600 = -595 -> -500.
+    assert!((y[0] + 13.375).abs() < 1e-4 && y[1] == 0.0 && y[2] == -500.0, "{y:?}");
+}
+
+#[test]
+fn actor_loss_worked_numbers() {
+    let q = t2(&[&[-2.0], &[-4.0]]);
+    let pi = t2(&[&[0.5, 0.5], &[-0.5, 0.5]]);
+    // -mean Q = 3; mean π² = 0.25.
+    let base = actor_loss(&q, &pi, None, 1.0, 5.0, ActionDistance::SquaredMean).unwrap();
+    assert!((base.total.to_scalar::<f32>().unwrap() - 3.25).abs() < 1e-6);
+    assert!(base.ssil_distance.is_none());
+    let labels = t2(&[&[0.5, -0.5], &[-0.5, 0.5]]);
+    // d = [1 / 2, 0] -> mean 0.25; α d = 1.25.
+    let l = actor_loss(&q, &pi, Some(&labels), 1.0, 5.0, ActionDistance::SquaredMean).unwrap();
+    assert!((l.ssil_distance.unwrap().to_scalar::<f32>().unwrap() - 0.25).abs() < 1e-6);
+    assert!((l.total.to_scalar::<f32>().unwrap() - 4.5).abs() < 1e-6);
+    assert!((l.q_mean.to_scalar::<f32>().unwrap() + 3.0).abs() < 1e-6);
+}
+
+fn small_config(task: Task, method: Method) -> Config {
+    let mut cfg = Config { task, method, seed: 3, ..Default::default() };
+    cfg.ddpg.hidden = 32;
+    cfg.ddpg.batch_size = 16;
+    cfg
+}
+
+#[test]
+fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
+    let task = Task::NeedlePick;
+    let demos = collect(task, 4, 2, false, &mut |_, _| {}).unwrap().into_state_only();
+    let agent = Agent::new(&small_config(task, Method::AcSsil), Some(demos)).unwrap();
+    let matcher = agent.matcher().unwrap();
+    assert_eq!(matcher.len(), 4 * 51);
+    let mut rng = Rng32::from_seed(1);
+    let queries: Vec<f32> = (0..3 * 22).map(|_| rng.normal()).collect();
+    let (labels, _) = agent.pseudo_labels(&queries, &|| 0.0).unwrap();
+    let labels = labels.to_vec2::<f32>().unwrap();
+    for (i, q) in queries.chunks_exact(22).enumerate() {
+        // By hand: the 5 nearest keys by brute force, the target actor at each, their mean.
+        let mut mean = vec![0.0f32; 5];
+        for (_, j) in matcher.brute_force(q, 5) {
+            let x = Tensor::from_slice(matcher.key(j), (1, 22), &Device::Cpu).unwrap();
+            let a = agent.actor_target.forward(&x).unwrap().tanh().unwrap().to_vec2::<f32>().unwrap();
+            for (m, v) in mean.iter_mut().zip(&a[0]) {
+                *m += v / 5.0;
+            }
+        }
+        for (a, b) in labels[i].iter().zip(&mean) {
+            assert!((a - b).abs() < 1e-5, "row {i}: {:?} vs {mean:?}", labels[i]);
+        }
+    }
+}
+
+#[test]
+fn methods_that_need_demos_refuse_to_start_without_them() {
+    assert!(Agent::new(&small_config(Task::NeedlePick, Method::AcSsil), None).is_err());
+    assert!(Agent::new(&small_config(Task::NeedlePick, Method::BaseAc), None).is_ok());
+    let demos = collect(Task::GauzeRetrieve, 1, 2, false, &mut |_, _| {}).unwrap().into_state_only();
+    let err = Agent::new(&small_config(Task::NeedlePick, Method::ActorSsil), Some(demos)).err().unwrap();
+    assert!(err.to_string().contains("gauze-retrieve"), "{err}");
+}
+
+/// A probe: from replayed transitions where the goal is reached exactly when the action's
+/// first component is positive, DDPG must learn a critic that prefers such actions and an
+/// actor that takes them.
+#[test]
+fn ddpg_solves_a_probe_problem() {
+    let task = Task::GauzeRetrieve;
+    let mut cfg = small_config(task, Method::BaseAc);
+    cfg.ddpg.hidden = 64;
+    cfg.ddpg.batch_size = 64;
+    cfg.ddpg.action_l2 = 0.0;
+    cfg.replay.her_future_p = 0.0;
+    let mut agent = Agent::new(&cfg, None).unwrap();
+    let mut replay = Replay::new(task, 100_000);
+    let mut rng = Rng32::from_seed(11);
+    for _ in 0..40 {
+        let mut ep = Episode::default();
+        let goal = [1.0f32, 2.0, 3.0];
+        for t in 0..=MAX_STEPS {
+            ep.obs.extend((0..19).map(|_| rng.normal()));
+            if t < MAX_STEPS {
+                let a: Vec<f32> = (0..5).map(|_| rng.uniform(-1.0, 1.0)).collect();
+                ep.actions.extend_from_slice(&a);
+                ep.g.extend_from_slice(&goal);
+            }
+        }
+        // ag[t+1] = goal iff action t pushed right.
+        ep.ag.extend_from_slice(&[0.0, 0.0, 0.0]);
+        for t in 0..MAX_STEPS {
+            let hit = ep.actions[t * 5] > 0.0;
+            ep.ag.extend_from_slice(if hit { &goal } else { &[0.0, 0.0, 0.0] });
+        }
+        agent.update_normalizers(&ep, &mut rng);
+        replay.store(&ep, &mut rng);
+    }
+    let mut sample_rng = Rng32::from_seed(12);
+    for _ in 0..400 {
+        agent.update(&replay, &mut sample_rng, 0, &|| 0.0).unwrap();
+    }
+    let policy = agent.policy(0).unwrap();
+    let mut pushes = 0;
+    for _ in 0..50 {
+        let obs: Vec<f32> = (0..19).map(|_| rng.normal()).collect();
+        pushes += (policy.act(&obs, &[1.0, 2.0, 3.0])[0] > 0.3) as usize;
+    }
+    assert!(pushes >= 45, "the actor learned to push right in {pushes}/50 states");
+}
+
+#[test]
+fn same_seed_same_updates() {
+    let run = || {
+        let demos = collect(Task::NeedlePick, 2, 2, false, &mut |_, _| {}).unwrap().into_state_only();
+        let mut cfg = small_config(Task::NeedlePick, Method::AcSsil);
+        cfg.train.seed_episodes = 2;
+        cfg.train.updates_per_episode = 3;
+        let mut t = acssil_core::learn::agent::Trainer::new(&cfg, Some(demos)).unwrap();
+        let mut out = vec![];
+        for _ in 0..4 {
+            out.push(format!("{:?}", t.train_episode(&|| 0.0).unwrap().update));
+        }
+        (out, t.agent.actor.to_vecs().unwrap())
+    };
+    assert_eq!(run(), run());
+}

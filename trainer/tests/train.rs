@@ -1,0 +1,149 @@
+//! Training from the command line, with tiny budgets: determinism, exact resume, the export
+//! read back by Python, and refusals.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn acssil(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_acssil")).args(args).output().unwrap()
+}
+
+fn fresh_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("acssil-train-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+const TINY: &[&str] = &[
+    "--set", "ddpg.hidden=32", "--set", "ddpg.batch_size=16", "--set", "train.seed_episodes=2",
+    "--set", "train.updates_per_episode=2", "--set", "train.log_every_episodes=2",
+    "--set", "train.eval_every=200", "--set", "train.checkpoint_every=200", "--set", "train.eval_episodes=2",
+];
+
+fn train(dir: &Path, steps: &str, method: &str) -> std::process::Output {
+    let mut args = vec!["train", "--task", "needle-pick", "--method", method, "--seed", "4", "--steps", steps, "--out", dir.to_str().unwrap()];
+    args.extend_from_slice(TINY);
+    acssil(&args)
+}
+
+/// metrics.csv without the wall-clock (perf/*) columns.
+fn metrics_without_clock(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    text.lines()
+        .map(|l| {
+            l.split(',')
+                .zip(&header)
+                .filter(|(_, h)| !h.starts_with("perf/"))
+                .map(|(v, _)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn same_seed_same_metrics_and_exact_resume() {
+    let a = fresh_dir("a");
+    let o = train(&a, "600", "ac-ssil");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b = fresh_dir("b");
+    assert!(train(&b, "600", "ac-ssil").status.success());
+    let ma = metrics_without_clock(&a);
+    assert_eq!(ma, metrics_without_clock(&b), "same seed, same metrics");
+    assert!(ma.len() > 6 && ma.iter().any(|l| l.contains(",eval,")));
+    for f in ["config.toml", "run.json", "checkpoint.safetensors", "policy.safetensors"] {
+        assert!(a.join(f).exists(), "{f}");
+    }
+    let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("run.json")).unwrap()).unwrap();
+    assert!(run["git_revision"].is_string() && run["command"].is_array());
+
+    // Stopped at a checkpoint (400 steps), then resumed to 600: the same run.
+    let c = fresh_dir("c");
+    assert!(train(&c, "400", "ac-ssil").status.success());
+    let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(ma, metrics_without_clock(&c), "resumed run diverged");
+    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(c.join("policy.safetensors")).unwrap());
+
+    // A run folder is never overwritten.
+    let o = train(&a, "600", "ac-ssil");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+}
+
+#[test]
+fn exported_policy_reads_the_same_in_python() {
+    let d = fresh_dir("py");
+    assert!(train(&d, "200", "base-ac").status.success());
+    let policy = d.join("policy.safetensors");
+    let trace = d.join("trace.jsonl");
+    let o = acssil(&["eval", "--policy", policy.to_str().unwrap(), "--task", "needle-pick", "--episodes", "2", "--seed", "3", "--trace", trace.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    assert_eq!(v["episodes"], 2);
+    assert!(v["success_rate"].is_number() && v["return_mean"].is_number());
+    assert_eq!(std::fs::read_to_string(&trace).unwrap().lines().count(), 100);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/python/check_policy.py");
+    let o = Command::new("python3").args([script, policy.to_str().unwrap(), trace.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "python check failed: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("100 actions agree"));
+}
+
+#[test]
+fn bad_input_is_refused_with_exit_2() {
+    let expect_2 = |args: &[&str], needle: &str| {
+        let o = acssil(args);
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    };
+    let d = fresh_dir("bad");
+    expect_2(&["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()], "valid methods: base-ac, actor-ssil, ac-ssil");
+    expect_2(&["train", "--set", "ssil.k_nieghbours=3", "--out", d.to_str().unwrap()], "unknown config key 'k_nieghbours'");
+    expect_2(&["train", "--set", "nope.x=1", "--out", d.to_str().unwrap()], "unknown config section 'nope'");
+    expect_2(&["train", "--set", "ddpg.gamma=fast", "--out", d.to_str().unwrap()], "ddpg.gamma=fast");
+    let gauze = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/demos/gauze-retrieve.safetensors");
+    expect_2(&["train", "--demos", gauze, "--out", d.to_str().unwrap()], "expected needle-pick");
+
+    // Policies: another task, truncated, NaN weights, not a policy at all.
+    let p = fresh_dir("pol");
+    assert!(train(&p, "200", "base-ac").status.success());
+    let good = std::fs::read(p.join("policy.safetensors")).unwrap();
+    let path = p.join("x.safetensors");
+    let eval = |bytes: &[u8], task: &str, needle: &str| {
+        std::fs::write(&path, bytes).unwrap();
+        expect_2(&["eval", "--policy", path.to_str().unwrap(), "--task", task, "--episodes", "1"], needle);
+    };
+    eval(&good, "peg-transfer", "for task needle-pick, expected peg-transfer");
+    eval(&good[..good.len() - 100], "needle-pick", "not a safetensors file");
+    eval(b"hello", "needle-pick", "not a safetensors file");
+    let demos = std::fs::read(gauze).unwrap();
+    eval(&demos, "gauze-retrieve", "not an acssil policy file");
+    let bytes = acssil_core::io::policy::to_bytes(&{
+        let mut pol = acssil_core::io::policy::from_bytes(&good, acssil_core::env::Task::NeedlePick).unwrap();
+        pol.layers[2].weight[7] = f32::NAN;
+        pol
+    })
+    .unwrap();
+    eval(&bytes, "needle-pick", "NaN");
+    expect_2(&["eval", "--policy", "/nonexistent.safetensors", "--task", "needle-pick"], "reading /nonexistent");
+}
+
+#[test]
+fn nan_losses_stop_training_and_keep_the_last_checkpoint() {
+    let d = fresh_dir("nan");
+    let mut args = vec!["train", "--method", "base-ac", "--steps", "2000", "--out", d.to_str().unwrap()];
+    args.extend_from_slice(TINY);
+    // Updates start after 6 random episodes, past the checkpoint at step 200.
+    args.extend_from_slice(&["--set", "train.seed_episodes=6", "--set", "ddpg.critic_lr=1e30", "--set", "ddpg.actor_lr=1e30"]);
+    let o = acssil(&args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("at env step 350"), "{err}");
+    assert!(!d.join("policy.safetensors").exists(), "no policy from a diverged run");
+    assert!(d.join("checkpoint.safetensors").exists(), "the last good checkpoint is kept");
+    // It resumes from step 200, so the run can be continued with saner settings.
+    let o = acssil(&["train", "--resume", d.to_str().unwrap(), "--steps", "300"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
