@@ -18,9 +18,11 @@ run() {
 }
 
 run native cargo test --workspace
+# Debug info only bloats the wasm test module (and slows wasm-bindgen); both wasm steps use
+# the same settings so the second reuses the first's build of core.
+export CARGO_PROFILE_DEV_DEBUG=false
 run wasm-build cargo build -p acssil-core --target wasm32-unknown-unknown
-# Debug info only bloats the test module (and slows wasm-bindgen).
-CARGO_PROFILE_DEV_DEBUG=false CHROMEDRIVER=${CHROMEDRIVER:-/usr/bin/chromedriver} \
+CHROMEDRIVER=${CHROMEDRIVER:-/usr/bin/chromedriver} \
   run browser cargo test -p acssil-web --target wasm32-unknown-unknown
 
 read -r passed failed < <(cat "$logs"/*.log | awk '/^test result: / {p += $4; f += $6} END {print p + 0, f + 0}')

@@ -156,25 +156,31 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
     let batch = t.replay.sample(128, 0.8, &mut rng);
     let rows = t.agent.inputs(&batch.obs, &batch.goal);
     let dim = rows.len() / 128;
-    let reps = 20;
-    let t0 = Instant::now();
-    for _ in 0..reps {
-        for q in rows.chunks_exact(dim) {
-            std::hint::black_box(matcher.nearest(q, 5));
-        }
+    // Far: replay states of a random policy. Near: demo states with a little noise, which is
+    // where SSIL's queries go once the agent behaves like the expert.
+    let mut noise = stream(9, Stream::Noise);
+    let near: Vec<f32> = (0..128)
+        .flat_map(|i| matcher.key(i * 37 % matcher.len()).to_vec())
+        .map(|v| v + 0.05 * noise.normal())
+        .collect();
+    for (name, queries) in [("far", &rows), ("near", &near)] {
+        let time = |search: &dyn Fn(&[f32]) -> Vec<(f32, usize)>| {
+            let reps = 20;
+            let t0 = Instant::now();
+            for _ in 0..reps {
+                for q in queries.chunks_exact(dim) {
+                    std::hint::black_box(search(q));
+                }
+            }
+            t0.elapsed().as_secs_f64() * 1e3 / reps as f64
+        };
+        let tree_ms = time(&|q| matcher.nearest(q, 5));
+        let brute_ms = time(&|q| matcher.brute_force(q, 5));
+        let line = serde_json::json!({
+            "bench": "knn", "task": args.task.name(), "queries": name, "keys": matcher.len(), "batch": 128, "k": 5,
+            "kd_tree_ms": tree_ms, "brute_force_ms": brute_ms, "speedup": brute_ms / tree_ms,
+        });
+        if args.json { println!("{line}") } else { println!("k-NN per batch ({name}): kd-tree {tree_ms:.3} ms, brute force {brute_ms:.3} ms") }
     }
-    let tree_ms = t0.elapsed().as_secs_f64() * 1e3 / reps as f64;
-    let t0 = Instant::now();
-    for _ in 0..reps {
-        for q in rows.chunks_exact(dim) {
-            std::hint::black_box(matcher.brute_force(q, 5));
-        }
-    }
-    let brute_ms = t0.elapsed().as_secs_f64() * 1e3 / reps as f64;
-    let line = serde_json::json!({
-        "bench": "knn", "task": args.task.name(), "keys": matcher.len(), "batch": 128, "k": 5,
-        "kd_tree_ms": tree_ms, "brute_force_ms": brute_ms, "speedup": brute_ms / tree_ms,
-    });
-    if args.json { println!("{line}") } else { println!("k-NN per batch: kd-tree {tree_ms:.3} ms, brute force {brute_ms:.3} ms") }
     Ok(())
 }
