@@ -211,7 +211,7 @@ impl Agent {
         }
         let knn = now() - t0;
         let x = Tensor::from_vec(x, (b * k, d), &self.device)?;
-        let a = self.actor_target.forward(&x)?.tanh()?;
+        let a = self.actor_target.forward_frozen(&x)?.tanh()?;
         let labels = a.reshape((b, k, self.task().act_dim()))?.mean(1)?.detach();
         Ok((labels, knn))
     }
@@ -234,8 +234,8 @@ impl Agent {
         let mut knn_seconds = 0.0;
 
         // Critic, eq. 9: y = clamp(r + γ (Q'(s', a') - α d(a', a_SSIL(s'))), -clip, 0), a' = π'(s').
-        let a2 = self.actor_target.forward(&s2)?.tanh()?;
-        let q2 = self.critic_target.forward(&Tensor::cat(&[&s2, &a2], 1)?)?;
+        let a2 = self.actor_target.forward_frozen(&s2)?.tanh()?;
+        let q2 = self.critic_target.forward_frozen(&Tensor::cat(&[&s2, &a2], 1)?)?;
         let labels2 = if ssil_critic {
             let (labels2, t) = self.pseudo_labels(&s2_rows, now)?;
             knn_seconds += t;
@@ -252,7 +252,7 @@ impl Agent {
 
         // Actor, eq. 8: -mean Q(s, π(s)) + α mean d(π(s), a_SSIL(s)) + λ mean π(s)².
         let pi = self.actor.forward(&s)?.tanh()?;
-        let q_pi = self.critic.forward(&Tensor::cat(&[&s, &pi], 1)?)?;
+        let q_pi = self.critic.forward_frozen(&Tensor::cat(&[&s, &pi], 1)?)?;
         let labels = if ssil_actor {
             let (labels, t) = self.pseudo_labels(&s_rows, now)?;
             knn_seconds += t;

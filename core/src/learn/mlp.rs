@@ -35,10 +35,20 @@ impl Mlp {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with(x, |t| t.clone())
+    }
+
+    /// The forward pass with the parameters cut from the graph: gradients reach `x` but no
+    /// parameter (the actor's loss needs dQ/da, never the critic's own gradients).
+    pub fn forward_frozen(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with(x, |t| t.detach())
+    }
+
+    fn forward_with(&self, x: &Tensor, param: impl Fn(&Tensor) -> Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         let last = self.layers.len() - 1;
         for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
+            h = h.matmul(&param(w.as_tensor()).t()?)?.broadcast_add(&param(b.as_tensor()))?;
             if i < last {
                 h = h.relu()?;
             }
