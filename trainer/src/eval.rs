@@ -3,8 +3,8 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use acssil_core::env::{Env, Task, MAX_STEPS};
-use acssil_core::seed::{stream, Stream};
+use acssil_core::env::Task;
+use acssil_core::learn::agent::evaluate_with;
 use anyhow::Context;
 use clap::Args;
 
@@ -37,33 +37,23 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?)),
         None => None,
     };
-    let mut env = Env::new(args.task);
-    let mut seeds = stream(args.seed, Stream::Eval);
-    let (mut wins, mut total) = (0usize, 0.0f64);
-    for e in 0..args.episodes {
-        let mut obs = env.reset(seeds.next_u64());
-        let mut success = false;
-        for t in 0..MAX_STEPS {
-            let action = policy.act(&obs.observation, &obs.desired_goal);
-            let step = env.step(&action)?;
-            if let Some(w) = trace.as_mut() {
-                let line = serde_json::json!({
-                    "episode": e, "t": t, "observation": obs.observation, "desired_goal": obs.desired_goal,
-                    "action": action, "reward": step.reward, "success": step.success,
-                });
-                writeln!(w, "{line}")?;
-            }
-            total += step.reward as f64;
-            success = step.success;
-            obs = step.obs;
+    let mut write_error = None;
+    let (sr, ret) = evaluate_with(&policy, args.episodes, args.seed, &mut |s| {
+        let Some(w) = trace.as_mut() else { return };
+        let line = serde_json::json!({
+            "episode": s.episode, "t": s.t, "observation": s.observation, "desired_goal": s.desired_goal,
+            "action": s.action, "reward": s.reward, "success": s.success,
+        });
+        if let Err(e) = writeln!(w, "{line}") {
+            write_error.get_or_insert(e);
         }
-        wins += success as usize;
+    })?;
+    if let Some(e) = write_error {
+        return Err(e).context("writing the trace");
     }
     if let Some(mut w) = trace {
         w.flush()?;
     }
-    let sr = wins as f64 / args.episodes as f64;
-    let ret = total / args.episodes as f64;
     if args.json {
         println!("{}", serde_json::json!({"success_rate": sr, "return_mean": ret, "episodes": args.episodes}));
     } else {

@@ -255,7 +255,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         let at_end = trainer.done();
         if step % cfg.train.eval_every == 0 || (at_end && step % cfg.train.eval_every != 0) {
             let policy = trainer.agent.policy(step)?;
-            let (sr, ret) = evaluate(&policy, cfg.train.eval_episodes, cfg.seed);
+            let (sr, ret) = evaluate(&policy, cfg.train.eval_episodes, cfg.seed)?;
             writeln!(metrics, "{step},{},eval,,{sr},{ret},,,,,,,", trainer.episodes)?;
             rows += 1;
             last_eval = format!("{sr:.2}");

@@ -4,7 +4,7 @@
 
 use safetensors::SafeTensors;
 
-use super::{read_f32, write_f32_tensors, TensorError};
+use super::{check_header, open, read_f32, write_f32_tensors, HeaderProblem, TensorError};
 use crate::demos::{DemoSet, StateDemos, STATES_PER_EPISODE};
 use crate::env::{Task, MAX_STEPS, SCENE_VERSION};
 
@@ -66,23 +66,13 @@ struct Header {
 }
 
 fn read_header(bytes: &[u8], expected: Task) -> Result<(SafeTensors<'_>, Header), DemoFileError> {
-    let (_, meta) = SafeTensors::read_metadata(bytes)
-        .map_err(|e| DemoFileError::NotSafetensors(e.to_string()))?;
-    let st = SafeTensors::deserialize(bytes).map_err(|e| DemoFileError::NotSafetensors(e.to_string()))?;
-    let md = meta.metadata().clone().unwrap_or_default();
+    let (st, md) = open(bytes).map_err(DemoFileError::NotSafetensors)?;
     let get = |k: &str| md.get(k).cloned();
-    let format = get("format");
-    if format.as_deref() != Some(FORMAT) {
-        return Err(DemoFileError::ForeignFormat { found: format });
-    }
-    let version = get("format_version").unwrap_or_default();
-    if version != FORMAT_VERSION.to_string() {
-        return Err(DemoFileError::Version { found: version });
-    }
-    let task_name = get("task").unwrap_or_default();
-    if task_name != expected.name() {
-        return Err(DemoFileError::WrongTask { expected, found: task_name });
-    }
+    check_header(&md, FORMAT, FORMAT_VERSION, expected).map_err(|p| match p {
+        HeaderProblem::Format(found) => DemoFileError::ForeignFormat { found },
+        HeaderProblem::Version(found) => DemoFileError::Version { found },
+        HeaderProblem::Task(found) => DemoFileError::WrongTask { expected, found },
+    })?;
     let scene = get("scene_version").unwrap_or_default();
     if scene != SCENE_VERSION.to_string() {
         return Err(DemoFileError::SceneVersion { found: scene });

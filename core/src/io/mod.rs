@@ -41,6 +41,42 @@ fn canonical_header(mut raw: Vec<u8>) -> Vec<u8> {
     raw
 }
 
+/// Parses a safetensors file and its metadata map (empty when absent).
+pub(crate) fn open(bytes: &[u8]) -> Result<(SafeTensors<'_>, HashMap<String, String>), String> {
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
+    let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+    Ok((st, meta.metadata().clone().unwrap_or_default()))
+}
+
+/// Why a file's metadata does not name the expected kind of file.
+pub(crate) enum HeaderProblem {
+    Format(Option<String>),
+    Version(String),
+    Task(String),
+}
+
+/// The checks every acssil file gets: its format name, its format version, its task.
+pub(crate) fn check_header(
+    md: &HashMap<String, String>,
+    format: &str,
+    version: u32,
+    task: crate::env::Task,
+) -> Result<(), HeaderProblem> {
+    let found = md.get("format").cloned();
+    if found.as_deref() != Some(format) {
+        return Err(HeaderProblem::Format(found));
+    }
+    let v = md.get("format_version").cloned().unwrap_or_default();
+    if v != version.to_string() {
+        return Err(HeaderProblem::Version(v));
+    }
+    let t = md.get("task").cloned().unwrap_or_default();
+    if t != task.name() {
+        return Err(HeaderProblem::Task(t));
+    }
+    Ok(())
+}
+
 /// Reads a tensor's f32 values, checking its dtype and shape.
 pub(crate) fn read_f32(
     st: &SafeTensors<'_>,

@@ -3,9 +3,8 @@
 //! already floored; input = clip((x - mean) / std, -5, 5)), and metadata naming the format
 //! and version, task, method, dims, hidden sizes, activation, steps and seed.
 
-use safetensors::SafeTensors;
 
-use super::{read_f32, write_f32_tensors, TensorError};
+use super::{check_header, open, read_f32, write_f32_tensors, HeaderProblem, TensorError};
 use crate::env::{Task, GOAL_DIM};
 use crate::learn::policy::{Dense, Policy, PolicyInfo};
 
@@ -62,23 +61,13 @@ pub fn to_bytes(p: &Policy) -> Result<Vec<u8>, PolicyFileError> {
 
 /// Loads a policy for `expected`, refusing other tasks, other formats, wrong shapes, NaNs.
 pub fn from_bytes(bytes: &[u8], expected: Task) -> Result<Policy, PolicyFileError> {
-    let (_, meta) =
-        SafeTensors::read_metadata(bytes).map_err(|e| PolicyFileError::NotSafetensors(e.to_string()))?;
-    let st = SafeTensors::deserialize(bytes).map_err(|e| PolicyFileError::NotSafetensors(e.to_string()))?;
-    let md = meta.metadata().clone().unwrap_or_default();
+    let (st, md) = open(bytes).map_err(PolicyFileError::NotSafetensors)?;
     let get = |k: &str| md.get(k).cloned();
-    let format = get("format");
-    if format.as_deref() != Some(FORMAT) {
-        return Err(PolicyFileError::ForeignFormat { found: format });
-    }
-    let version = get("format_version").unwrap_or_default();
-    if version != FORMAT_VERSION.to_string() {
-        return Err(PolicyFileError::Version { found: version });
-    }
-    let task = get("task").unwrap_or_default();
-    if task != expected.name() {
-        return Err(PolicyFileError::WrongTask { expected, found: task });
-    }
+    check_header(&md, FORMAT, FORMAT_VERSION, expected).map_err(|p| match p {
+        HeaderProblem::Format(found) => PolicyFileError::ForeignFormat { found },
+        HeaderProblem::Version(found) => PolicyFileError::Version { found },
+        HeaderProblem::Task(found) => PolicyFileError::WrongTask { expected, found },
+    })?;
     let hidden_raw = get("hidden").unwrap_or_default();
     let hidden: Vec<usize> = hidden_raw
         .split(',')

@@ -477,22 +477,55 @@ impl Trainer {
     }
 }
 
+/// One step of an evaluation episode, for traces.
+pub struct EvalStep<'a> {
+    pub episode: usize,
+    pub t: usize,
+    pub observation: &'a [f32],
+    pub desired_goal: &'a [f32; 3],
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub success: bool,
+}
+
 /// Runs `episodes` deterministic episodes of `policy` with seeds from the `Eval` stream of
-/// `seed` (the same episodes at every evaluation). Returns (success rate, mean return).
-pub fn evaluate(policy: &Policy, episodes: usize, seed: u64) -> (f64, f64) {
+/// `seed` (the same episodes at every evaluation), calling `on_step` after each step.
+/// Returns (success rate at the final step, mean return), or the env's refusal of an action
+/// (a policy whose finite weights still overflow to NaN).
+pub fn evaluate_with(
+    policy: &Policy,
+    episodes: usize,
+    seed: u64,
+    on_step: &mut dyn FnMut(EvalStep<'_>),
+) -> core::result::Result<(f64, f64), crate::env::EnvError> {
     let mut env = Env::new(policy.task);
     let mut seeds = stream(seed, Stream::Eval);
     let (mut wins, mut total) = (0usize, 0.0f64);
-    for _ in 0..episodes {
+    for episode in 0..episodes {
         let mut obs = env.reset(seeds.next_u64());
         let mut success = false;
-        for _ in 0..MAX_STEPS {
-            let step = env.step(&policy.act(&obs.observation, &obs.desired_goal)).expect("finite actions");
+        for t in 0..MAX_STEPS {
+            let action = policy.act(&obs.observation, &obs.desired_goal);
+            let step = env.step(&action)?;
+            on_step(EvalStep {
+                episode,
+                t,
+                observation: &obs.observation,
+                desired_goal: &obs.desired_goal,
+                action: &action,
+                reward: step.reward,
+                success: step.success,
+            });
             total += step.reward as f64;
             success = step.success;
             obs = step.obs;
         }
         wins += success as usize;
     }
-    (wins as f64 / episodes.max(1) as f64, total / episodes.max(1) as f64)
+    Ok((wins as f64 / episodes.max(1) as f64, total / episodes.max(1) as f64))
+}
+
+/// `evaluate_with` without a trace.
+pub fn evaluate(policy: &Policy, episodes: usize, seed: u64) -> core::result::Result<(f64, f64), crate::env::EnvError> {
+    evaluate_with(policy, episodes, seed, &mut |_| {})
 }
