@@ -163,6 +163,8 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
         .flat_map(|i| matcher.key(i * 37 % matcher.len()).to_vec())
         .map(|v| v + 0.05 * noise.normal())
         .collect();
+    let all_keys: Vec<f32> = (0..matcher.len()).flat_map(|i| matcher.key(i).to_vec()).collect();
+    let gemm = acssil_core::learn::knn::Matcher::new(all_keys, dim, acssil_core::learn::knn::KnnBackend::Gemm);
     for (name, queries) in [("far", &rows), ("near", &near)] {
         let time = |search: &dyn Fn(&[f32]) -> Vec<(f32, usize)>| {
             let reps = 20;
@@ -176,9 +178,14 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
         };
         let tree_ms = time(&|q| matcher.nearest(q, 5));
         let brute_ms = time(&|q| matcher.brute_force(q, 5));
+        let t0 = Instant::now();
+        for _ in 0..20 {
+            std::hint::black_box(gemm.nearest_batch(queries, 5));
+        }
+        let gemm_ms = t0.elapsed().as_secs_f64() * 1e3 / 20.0;
         let line = serde_json::json!({
             "bench": "knn", "task": args.task.name(), "queries": name, "keys": matcher.len(), "batch": 128, "k": 5,
-            "kd_tree_ms": tree_ms, "brute_force_ms": brute_ms, "speedup": brute_ms / tree_ms,
+            "kd_tree_ms": tree_ms, "brute_force_ms": brute_ms, "gemm_ms": gemm_ms, "speedup": brute_ms / tree_ms,
         });
         if args.json { println!("{line}") } else { println!("k-NN per batch ({name}): kd-tree {tree_ms:.3} ms, brute force {brute_ms:.3} ms") }
     }

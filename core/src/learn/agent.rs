@@ -196,12 +196,13 @@ impl Agent {
         let b = inputs.len() / d;
         let mut x = Vec::with_capacity(b * k * d);
         let t0 = now();
-        for row in inputs.chunks_exact(d) {
-            let key = match self.cfg.ssil.match_space {
-                MatchSpace::ObsGoal => row,
-                MatchSpace::Obs => &row[..o],
-            };
-            for (_, j) in matcher.nearest(key, k) {
+        let keys: Vec<f32> = match self.cfg.ssil.match_space {
+            MatchSpace::ObsGoal => inputs.to_vec(),
+            MatchSpace::Obs => inputs.chunks_exact(d).flat_map(|row| row[..o].to_vec()).collect(),
+        };
+        let neighbours = matcher.nearest_batch(&keys, k);
+        for (row, nn) in inputs.chunks_exact(d).zip(neighbours) {
+            for (_, j) in nn {
                 x.extend_from_slice(matcher.key(j));
                 if self.cfg.ssil.match_space == MatchSpace::Obs {
                     // Keys hold only the observation; the label is for the query's goal.

@@ -16,6 +16,9 @@ use serde::{Deserialize, Serialize};
 pub enum KnnBackend {
     KdTree,
     BruteForce,
+    /// Exhaustive, batched: one matrix product gives every query-key distance, the best
+    /// K + 3 are re-ranked with exact differences.
+    Gemm,
 }
 
 macro_rules! trees {
@@ -58,6 +61,8 @@ pub struct Matcher {
     dim: usize,
     keys: Vec<f32>,
     tree: Option<Tree>,
+    /// Keys as a [N, D] tensor and their squared norms, for the batched search.
+    gemm: Option<(candle_core::Tensor, Vec<f32>)>,
 }
 
 impl Matcher {
@@ -66,9 +71,51 @@ impl Matcher {
     pub fn new(keys: Vec<f32>, dim: usize, backend: KnnBackend) -> Matcher {
         let tree = match backend {
             KnnBackend::KdTree => Tree::build(&keys, dim),
-            KnnBackend::BruteForce => None,
+            _ => None,
         };
-        Matcher { dim, keys, tree }
+        let gemm = (backend == KnnBackend::Gemm && !keys.is_empty())
+            .then(|| {
+                let t = candle_core::Tensor::from_slice(&keys, (keys.len() / dim, dim), &candle_core::Device::Cpu).ok()?;
+                let norms = keys.chunks_exact(dim).map(|k| k.iter().map(|v| v * v).sum()).collect();
+                Some((t, norms))
+            })
+            .flatten();
+        Matcher { dim, keys, tree, gemm }
+    }
+
+    /// The k nearest keys of every query row (flat, `dim` per row), nearest first.
+    pub fn nearest_batch(&self, queries: &[f32], k: usize) -> Vec<Vec<(f32, usize)>> {
+        let Some((keys, norms)) = &self.gemm else {
+            return queries.chunks_exact(self.dim).map(|q| self.nearest(q, k)).collect();
+        };
+        let b = queries.len() / self.dim;
+        let scores = candle_core::Tensor::from_slice(queries, (b, self.dim), keys.device())
+            .and_then(|q| q.matmul(&keys.t()?))
+            .and_then(|s| s.to_vec2::<f32>());
+        let Ok(scores) = scores else {
+            return queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
+        };
+        let shortlist = (k + 3).min(self.len());
+        queries
+            .chunks_exact(self.dim)
+            .zip(scores)
+            .map(|(q, row)| {
+                let qn: f32 = q.iter().map(|v| v * v).sum();
+                let mut approx: Vec<(f32, usize)> =
+                    row.iter().zip(norms).enumerate().map(|(i, (s, n))| (qn + n - 2.0 * s, i)).collect();
+                if shortlist == 0 {
+                    return vec![];
+                }
+                approx.select_nth_unstable_by(shortlist - 1, |a, b| a.0.total_cmp(&b.0));
+                let mut exact: Vec<(f32, usize)> = approx[..shortlist]
+                    .iter()
+                    .map(|&(_, i)| (self.key(i).iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum(), i))
+                    .collect();
+                exact.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                exact.truncate(k);
+                exact
+            })
+            .collect()
     }
 
     pub fn len(&self) -> usize {
@@ -143,6 +190,22 @@ mod tests {
                 for (a, b) in tree.iter().zip(&brute) {
                     assert!((a.0 - b.0).abs() <= 1e-4 * b.0.max(1.0), "dim {dim}: {tree:?} vs {brute:?}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn batched_gemm_search_agrees_with_brute_force() {
+        let dim = 22;
+        let mut rng = Rng32::from_seed(5);
+        let keys: Vec<f32> = (0..3000 * dim).map(|_| rng.normal()).collect();
+        let m = Matcher::new(keys, dim, KnnBackend::Gemm);
+        let queries: Vec<f32> = (0..64 * dim).map(|_| 1.5 * rng.normal()).collect();
+        for (q, got) in queries.chunks_exact(dim).zip(m.nearest_batch(&queries, 5)) {
+            let want = m.brute_force(q, 5);
+            assert_eq!(got.len(), 5);
+            for (a, b) in got.iter().zip(&want) {
+                assert!((a.0 - b.0).abs() <= 1e-4 * b.0.max(1.0), "{got:?} vs {want:?}");
             }
         }
     }
