@@ -38,6 +38,7 @@ fn main() -> ExitCode {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
+    keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(args) => train::run(args),
@@ -53,6 +54,19 @@ fn main() -> ExitCode {
             // internal faults panic instead.
             ExitCode::from(2)
         }
+    }
+}
+
+/// candle allocates a fresh buffer for every tensor op; buffers of 128 KiB and up are, by
+/// glibc's default, mmapped and unmapped each time, so every update paid for page faults and
+/// zeroing (a 256x256 weight is 256 KiB). Raising the thresholds keeps them in the heap:
+/// 15.4 -> 8.7 ms per DDPG update (`acssil bench update`).
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator tuning; called before any other thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
     }
 }
 
