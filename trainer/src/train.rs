@@ -177,7 +177,7 @@ fn git_revision() -> String {
 }
 
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
-    let (dir, mut trainer, mut rows, demos_path) = match &args.resume {
+    let (dir, mut trainer, mut rows) = match &args.resume {
         Some(dir) => {
             let run: serde_json::Value = serde_json::from_str(
                 &std::fs::read_to_string(dir.join("run.json")).with_context(|| format!("{} is not a run folder", dir.display()))?,
@@ -190,7 +190,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 trainer.agent.cfg.train.steps = s;
             }
             truncate_metrics(&dir.join("metrics.csv"), rows)?;
-            (dir.clone(), trainer, rows, demos_path)
+            (dir.clone(), trainer, rows)
         }
         None => {
             let cfg = resolve_config(&args)?;
@@ -211,10 +211,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
             crate::write_atomically(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
             std::fs::write(dir.join("metrics.csv"), format!("{HEADER}\n"))?;
-            (dir, trainer, 1, args.demos.clone())
+            (dir, trainer, 1)
         }
     };
-    let _ = demos_path;
     let cfg = trainer.cfg().clone();
     let mut metrics = std::fs::OpenOptions::new().append(true).open(dir.join("metrics.csv"))?;
     let start = Instant::now();
