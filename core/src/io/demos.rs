@@ -92,13 +92,17 @@ fn read_header(bytes: &[u8], expected: Task) -> Result<(SafeTensors<'_>, Header)
 /// the file is neither read nor kept.
 pub fn load_state_demos(bytes: &[u8], expected: Task) -> Result<StateDemos, DemoFileError> {
     let (st, h) = read_header(bytes, expected)?;
+    read_states(&st, &h)
+}
+
+fn read_states(st: &SafeTensors<'_>, h: &Header) -> Result<StateDemos, DemoFileError> {
     let (e, s, o) = (h.episodes, STATES_PER_EPISODE, h.task.obs_dim());
     Ok(StateDemos {
         task: h.task,
         episodes: e,
-        observation: read_f32(&st, "observation", &[e, s, o])?,
-        achieved_goal: read_f32(&st, "achieved_goal", &[e, s, 3])?,
-        desired_goal: read_f32(&st, "desired_goal", &[e, s, 3])?,
+        observation: read_f32(st, "observation", &[e, s, o])?,
+        achieved_goal: read_f32(st, "achieved_goal", &[e, s, 3])?,
+        desired_goal: read_f32(st, "desired_goal", &[e, s, 3])?,
     })
 }
 
@@ -110,7 +114,7 @@ pub fn load_demo_set(bytes: &[u8], expected: Task) -> Result<DemoSet, DemoFileEr
         Ok(_) => Some(read_f32(&st, "action", &[e, MAX_STEPS, a])?),
         Err(_) => None,
     };
-    let states = load_state_demos(bytes, expected)?;
+    let states = read_states(&st, &h)?;
     Ok(DemoSet {
         task: h.task,
         seed: h.seed,
