@@ -147,11 +147,15 @@ pub struct ReplayConfig {
     pub capacity: usize,
     /// Probability of a HER "future" goal.
     pub her_future_p: f32,
+    /// Ablation, off by default and *not state-only*: also store the demos, with their
+    /// actions, in the online replay buffer at the start, as the DEX code does for every
+    /// algorithm (surrol-dex-reference.md §2.5, §8.1). SSIL itself still never reads an action.
+    pub demo_transitions: bool,
 }
 
 impl Default for ReplayConfig {
     fn default() -> Self {
-        ReplayConfig { capacity: 100_000, her_future_p: 0.8 }
+        ReplayConfig { capacity: 100_000, her_future_p: 0.8, demo_transitions: false }
     }
 }
 

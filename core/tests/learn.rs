@@ -166,3 +166,29 @@ fn same_seed_same_updates() {
     };
     assert_eq!(run(), run());
 }
+
+/// The `replay.demo_transitions` ablation stores each demo episode with its actions, and moves
+/// the normalisers of a method that has not seen the demo states; a state-only file is refused.
+#[test]
+fn demo_transitions_enter_the_replay_with_their_actions() {
+    let set = collect(Task::NeedlePick, 3, 2, true, &mut |_, _| {}).unwrap();
+    let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
+    cfg.replay.demo_transitions = true;
+    let mut t = acssil_core::learn::agent::Trainer::new(&cfg, None).unwrap();
+    let before = t.agent.obs_norm.stats_f32();
+    t.store_demo_transitions(&set).unwrap();
+    assert_eq!(t.replay.size, 3);
+    let (o, a) = (Task::NeedlePick.obs_dim(), Task::NeedlePick.act_dim());
+    assert_eq!(t.replay.actions, set.action.clone().unwrap());
+    // Episode 1, step 7: obs row 1 * 51 + 7 of both layouts.
+    let row = 51 + 7;
+    assert_eq!(t.replay.obs[row * o..(row + 1) * o], set.observation[row * o..(row + 1) * o]);
+    assert_eq!(t.replay.g[(50 + 7) * 3..(50 + 8) * 3], set.desired_goal[row * 3..(row + 1) * 3]);
+    assert_ne!(t.agent.obs_norm.stats_f32(), before, "base-ac's normaliser saw the demo states");
+    assert_eq!(t.replay.actions.len(), 3 * MAX_STEPS * a);
+
+    let mut state_only = set.clone();
+    state_only.action = None;
+    let err = t.store_demo_transitions(&state_only).err().unwrap();
+    assert!(err.to_string().contains("state-only"), "{err}");
+}

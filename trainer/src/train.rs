@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use acssil_core::config::{Config, Method};
-use acssil_core::demos::StateDemos;
+use acssil_core::demos::{DemoSet, StateDemos};
 use acssil_core::env::Task;
 use acssil_core::learn::agent::{evaluate, EpisodeOutcome, Trainer, UpdateStats};
 use anyhow::{bail, Context};
@@ -48,6 +48,17 @@ pub struct TrainArgs {
 
 /// The shipped demos for `task`, or the given file; refuses files for other tasks.
 pub fn load_demos(task: Task, path: Option<&Path>) -> anyhow::Result<StateDemos> {
+    let (path, bytes) = read_demo_file(task, path)?;
+    acssil_core::io::demos::load_state_demos(&bytes, task).with_context(|| format!("demos {}", path.display()))
+}
+
+/// The demos with their actions, for the `replay.demo_transitions` ablation only.
+fn load_demos_with_actions(task: Task, path: Option<&Path>) -> anyhow::Result<DemoSet> {
+    let (path, bytes) = read_demo_file(task, path)?;
+    acssil_core::io::demos::load_demo_set(&bytes, task).with_context(|| format!("demos {}", path.display()))
+}
+
+fn read_demo_file(task: Task, path: Option<&Path>) -> anyhow::Result<(PathBuf, Vec<u8>)> {
     let path = match path {
         Some(p) => p.to_path_buf(),
         None => {
@@ -60,7 +71,7 @@ pub fn load_demos(task: Task, path: Option<&Path>) -> anyhow::Result<StateDemos>
         }
     };
     let bytes = std::fs::read(&path).with_context(|| format!("reading demos {}", path.display()))?;
-    acssil_core::io::demos::load_state_demos(&bytes, task).with_context(|| format!("demos {}", path.display()))
+    Ok((path, bytes))
 }
 
 /// Applies `key=value` to the config through its TOML form, so unknown keys are refused.
@@ -201,7 +212,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 bail!("{} already holds a run; continue it with --resume {0}, or pick another --out", dir.display());
             }
             let demos = cfg.method.uses_demos().then(|| load_demos(cfg.task, args.demos.as_deref())).transpose()?;
-            let trainer = Trainer::new(&cfg, demos)?;
+            let mut trainer = Trainer::new(&cfg, demos)?;
+            if cfg.replay.demo_transitions {
+                trainer.store_demo_transitions(&load_demos_with_actions(cfg.task, args.demos.as_deref())?)?;
+            }
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let run = serde_json::json!({
                 "command": std::env::args().collect::<Vec<_>>(),

@@ -5,7 +5,7 @@ use candle_core::{Device, Tensor, D};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ActionDistance, Config, MatchSpace, Method};
-use crate::demos::{StateDemos, STATES_PER_EPISODE};
+use crate::demos::{DemoSet, StateDemos, STATES_PER_EPISODE};
 use crate::env::{Env, Task, GOAL_DIM, MAX_STEPS};
 use crate::learn::knn::Matcher;
 use crate::learn::mlp::{Adam, Mlp};
@@ -26,6 +26,8 @@ pub enum LearnError {
     DemoTask { expected: Task, found: Task },
     #[error("invalid config: {0}")]
     Config(String),
+    #[error("replay.demo_transitions needs a demo file with actions; this one is state-only")]
+    DemoActionsMissing,
 }
 
 pub type Result<T> = core::result::Result<T, LearnError>;
@@ -345,12 +347,17 @@ fn finite(what: &'static str, value: f32, step: u64) -> Result<f32> {
 
 /// A demo episode in the learner's episode layout (goals of steps 0..50; no actions).
 fn demo_episode(d: &StateDemos, e: usize) -> Episode {
-    let o = d.task.obs_dim();
+    episode_states(d.task, &d.observation, &d.achieved_goal, &d.desired_goal, e)
+}
+
+/// Episode `e` of flat [E, 51, ·] demo arrays, without actions; g is the first 50 goals.
+fn episode_states(task: Task, observation: &[f32], achieved: &[f32], desired: &[f32], e: usize) -> Episode {
+    let o = task.obs_dim();
     let s = STATES_PER_EPISODE;
     Episode {
-        obs: d.observation[e * s * o..(e + 1) * s * o].to_vec(),
-        ag: d.achieved_goal[e * s * 3..(e + 1) * s * 3].to_vec(),
-        g: d.desired_goal[e * s * 3..(e * s + MAX_STEPS) * 3].to_vec(),
+        obs: observation[e * s * o..(e + 1) * s * o].to_vec(),
+        ag: achieved[e * s * 3..(e + 1) * s * 3].to_vec(),
+        g: desired[e * s * 3..(e * s + MAX_STEPS) * 3].to_vec(),
         actions: vec![],
     }
 }
@@ -414,6 +421,28 @@ impl Trainer {
 
     pub fn cfg(&self) -> &Config {
         &self.agent.cfg
+    }
+
+    /// The `replay.demo_transitions` ablation: stores every demo episode, actions included, in
+    /// the replay buffer before training, as DEX's `init_buffer` does. A method without SSIL
+    /// has not seen the demo states yet, so they enter its normalisers here, once.
+    pub fn store_demo_transitions(&mut self, set: &DemoSet) -> Result<()> {
+        if set.task != self.cfg().task {
+            return Err(LearnError::DemoTask { expected: self.cfg().task, found: set.task });
+        }
+        let actions = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
+        let a = set.task.act_dim();
+        let mut norm_rng = stream(self.cfg().seed, Stream::Demos);
+        for e in 0..set.episodes {
+            let mut ep = episode_states(set.task, &set.observation, &set.achieved_goal, &set.desired_goal, e);
+            ep.actions = actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a].to_vec();
+            self.replay.store(&ep, &mut self.streams.replay);
+            if !self.cfg().method.uses_demos() {
+                self.agent.update_normalizers(&ep, &mut norm_rng);
+            }
+        }
+        self.agent.rebuild_matcher();
+        Ok(())
     }
 
     /// One episode: roll out (random in the seed phase, else π + noise), store, update the
