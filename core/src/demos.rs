@@ -88,12 +88,6 @@ pub fn collect(
     with_actions: bool,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<DemoSet, CollectError> {
-    if episodes == 0 {
-        return Err(CollectError::NoEpisodes);
-    }
-    let max_attempts = episodes * 4 + 20;
-    let mut seeds = stream(seed, Stream::Demos);
-    let mut env = Env::new(task);
     let (o, a) = (task.obs_dim(), task.act_dim());
     let mut set = DemoSet {
         task,
@@ -105,44 +99,82 @@ pub fn collect(
         desired_goal: Vec::with_capacity(episodes * STATES_PER_EPISODE * 3),
         action: with_actions.then(|| Vec::with_capacity(episodes * MAX_STEPS * a)),
     };
-    while set.episodes < episodes {
-        if set.attempts >= max_attempts {
-            return Err(CollectError::TooManyFailures {
-                task,
-                got: set.episodes,
-                wanted: episodes,
-                attempts: set.attempts,
-            });
+    set.attempts = run_collection(task, episodes, seed, progress, &mut |_, ep| {
+        set.episodes += 1;
+        set.observation.extend_from_slice(&ep.observation);
+        set.achieved_goal.extend_from_slice(&ep.achieved_goal);
+        set.desired_goal.extend_from_slice(&ep.desired_goal);
+        if let Some(acts) = set.action.as_mut() {
+            acts.extend_from_slice(&ep.action);
         }
-        set.attempts += 1;
-        let (mut obs_buf, mut ag_buf, mut dg_buf, mut act_buf) = (vec![], vec![], vec![], vec![]);
-        let mut obs = env.reset(seeds.next_u64());
+    })?;
+    Ok(set)
+}
+
+/// The env seed of each of the first `episodes` demos that [`collect`] keeps for `seed`:
+/// resetting an env with it and running the expert replays that demo bit for bit (the
+/// playground's demo playback).
+pub fn episode_seeds(task: Task, episodes: usize, seed: u64) -> Result<Vec<u64>, CollectError> {
+    let mut seeds = Vec::with_capacity(episodes);
+    run_collection(task, episodes, seed, &mut |_, _| {}, &mut |s, _| seeds.push(s))?;
+    Ok(seeds)
+}
+
+/// One expert episode's states (51 each) and actions (50).
+#[derive(Default)]
+struct ExpertEpisode {
+    observation: Vec<f32>,
+    achieved_goal: Vec<f32>,
+    desired_goal: Vec<f32>,
+    action: Vec<f32>,
+}
+
+/// The collection loop: expert episodes from the `Demos` stream of `seed` until `episodes`
+/// succeed at their final step; `keep(env_seed, episode)` gets each kept one. Returns the
+/// number of attempts.
+fn run_collection(
+    task: Task,
+    episodes: usize,
+    seed: u64,
+    progress: &mut dyn FnMut(usize, usize),
+    keep: &mut dyn FnMut(u64, &ExpertEpisode),
+) -> Result<usize, CollectError> {
+    if episodes == 0 {
+        return Err(CollectError::NoEpisodes);
+    }
+    let max_attempts = episodes * 4 + 20;
+    let mut seeds = stream(seed, Stream::Demos);
+    let mut env = Env::new(task);
+    let (mut kept, mut attempts) = (0, 0);
+    while kept < episodes {
+        if attempts >= max_attempts {
+            return Err(CollectError::TooManyFailures { task, got: kept, wanted: episodes, attempts });
+        }
+        attempts += 1;
+        let env_seed = seeds.next_u64();
+        let mut ep = ExpertEpisode::default();
+        let mut obs = env.reset(env_seed);
         let mut expert = Expert::new(&env).expect("env was just reset");
         let mut success = false;
         for _ in 0..MAX_STEPS {
-            obs_buf.extend_from_slice(&obs.observation);
-            ag_buf.extend_from_slice(&obs.achieved_goal);
-            dg_buf.extend_from_slice(&obs.desired_goal);
+            ep.observation.extend_from_slice(&obs.observation);
+            ep.achieved_goal.extend_from_slice(&obs.achieved_goal);
+            ep.desired_goal.extend_from_slice(&obs.desired_goal);
             let action = expert.act(&obs);
             let step = env.step(&action).expect("the expert's actions are well formed");
-            act_buf.extend_from_slice(&action);
+            ep.action.extend_from_slice(&action);
             success = step.success;
             obs = step.obs;
         }
-        obs_buf.extend_from_slice(&obs.observation);
-        ag_buf.extend_from_slice(&obs.achieved_goal);
-        dg_buf.extend_from_slice(&obs.desired_goal);
+        ep.observation.extend_from_slice(&obs.observation);
+        ep.achieved_goal.extend_from_slice(&obs.achieved_goal);
+        ep.desired_goal.extend_from_slice(&obs.desired_goal);
         // Kept only on success at the final step (the metric the learner is judged by).
         if success {
-            set.episodes += 1;
-            set.observation.extend(obs_buf);
-            set.achieved_goal.extend(ag_buf);
-            set.desired_goal.extend(dg_buf);
-            if let Some(acts) = set.action.as_mut() {
-                acts.extend(act_buf);
-            }
+            kept += 1;
+            keep(env_seed, &ep);
         }
-        progress(set.episodes, set.attempts);
+        progress(kept, attempts);
     }
-    Ok(set)
+    Ok(attempts)
 }

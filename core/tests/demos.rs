@@ -134,3 +134,25 @@ fn refuses_other_tasks_shapes_nans_and_foreign_files() {
     assert!(matches!(load_state_demos(&good[..good.len() / 2], Task::NeedlePick), Err(DemoFileError::NotSafetensors(_))));
     assert!(matches!(load_state_demos(&[], Task::NeedlePick), Err(DemoFileError::NotSafetensors(_))));
 }
+
+/// Playback: the expert from each kept episode's env seed replays that demo exactly.
+#[test]
+fn episode_seeds_replay_the_kept_demos_bit_for_bit() {
+    use acssil_core::env::{expert::Expert, Env};
+    let task = Task::PegTransfer;
+    let set = collect(task, 3, 11, false, &mut |_, _| {}).unwrap();
+    let seeds = acssil_core::demos::episode_seeds(task, 3, 11).unwrap();
+    let o = task.obs_dim();
+    for (e, &s) in seeds.iter().enumerate() {
+        let mut env = Env::new(task);
+        let mut obs = env.reset(s);
+        let mut expert = Expert::new(&env).unwrap();
+        for t in 0..=50 {
+            let row = (e * 51 + t) * o;
+            assert_eq!(obs.observation[..], set.observation[row..row + o], "episode {e} step {t}");
+            if t < 50 {
+                obs = env.step(&expert.act(&obs)).unwrap().obs;
+            }
+        }
+    }
+}

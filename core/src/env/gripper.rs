@@ -139,14 +139,12 @@ impl Psm {
 
     /// The wrist pose.
     pub fn wrist_pose(&self) -> Pose {
-        Pose::from_parts(self.pos, self.rotation())
+        tool_poses(self.pos, self.rotation(), self.half)[0]
     }
 
-    /// Finger i's pose: the wrist rotated about the hinge (local z) by ∓ its half-angle, so
-    /// finger 0 sits on the tool's -x side and finger 1 on its +x side.
+    /// Finger i's pose (see [`tool_poses`]).
     pub fn finger_pose(&self, i: usize) -> Pose {
-        let sign = if i == 0 { 1.0 } else { -1.0 };
-        Pose::from_parts(self.pos, self.rotation() * Quat::from_rotation_z(sign * self.half[i]))
+        tool_poses(self.pos, self.rotation(), self.half)[1 + i]
     }
 
     /// SurRoL's robot state: wrist position, PyBullet Euler angles, jaw.
@@ -266,4 +264,15 @@ impl Psm {
             }
         }
     }
+}
+
+/// The wrist and the two finger poses of a tool at `pos` with rotation `rot` and finger
+/// half-angles `half`: each finger is the wrist rotated about the hinge (local z) by ∓ its
+/// half-angle, so finger 0 sits on the tool's -x side and finger 1 on its +x side.
+pub fn tool_poses(pos: Vec3, rot: Quat, half: [f32; 2]) -> [Pose; 3] {
+    [
+        Pose::from_parts(pos, rot),
+        Pose::from_parts(pos, rot * Quat::from_rotation_z(half[0])),
+        Pose::from_parts(pos, rot * Quat::from_rotation_z(-half[1])),
+    ]
 }

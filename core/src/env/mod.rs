@@ -278,6 +278,12 @@ pub fn pybullet_euler(q: glam::Quat) -> [f32; 3] {
     rpy.map(|v| v as f32)
 }
 
+/// The rotation R = Rz(yaw) Ry(pitch) Rx(roll) that PyBullet's Euler angles describe: turns an
+/// observation's (roll, pitch, yaw) back into a pose, e.g. to draw a demonstrated state.
+pub fn quat_from_pybullet_euler([roll, pitch, yaw]: [f32; 3]) -> glam::Quat {
+    glam::Quat::from_rotation_z(yaw) * glam::Quat::from_rotation_y(pitch) * glam::Quat::from_rotation_x(roll)
+}
+
 /// Wraps an angle to [-π, π).
 pub fn wrap_angle(a: f32) -> f32 {
     let two_pi = core::f32::consts::TAU;

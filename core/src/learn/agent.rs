@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{ActionDistance, Config, MatchSpace, Method};
 use crate::demos::{DemoSet, StateDemos, STATES_PER_EPISODE};
 use crate::env::{Env, Task, GOAL_DIM, MAX_STEPS};
-use crate::learn::knn::Matcher;
+use crate::learn::knn::{demo_keys, Matcher};
 use crate::learn::mlp::{Adam, Mlp};
 use crate::learn::norm::Normalizer;
 use crate::learn::policy::{Dense, Policy, PolicyInfo};
@@ -132,19 +132,7 @@ impl Agent {
         let Some(d) = &self.demos else { return };
         let (om, os) = self.obs_norm.stats_f32();
         let (gm, gs) = self.goal_norm.stats_f32();
-        let mut keys = vec![];
-        let n = d.episodes * STATES_PER_EPISODE;
-        let dim = match self.cfg.ssil.match_space {
-            MatchSpace::ObsGoal => self.task().obs_dim() + GOAL_DIM,
-            MatchSpace::Obs => self.task().obs_dim(),
-        };
-        for i in 0..n {
-            let (e, t) = (i / STATES_PER_EPISODE, i % STATES_PER_EPISODE);
-            crate::learn::norm::normalize_into(d.observation(e, t), &om, &os, &mut keys);
-            if self.cfg.ssil.match_space == MatchSpace::ObsGoal {
-                crate::learn::norm::normalize_into(d.desired_goal(e, t), &gm, &gs, &mut keys);
-            }
-        }
+        let (keys, dim) = demo_keys(d, (&om, &os), (&gm, &gs), self.cfg.ssil.match_space);
         self.matcher = Some(Matcher::new(keys, dim, self.cfg.ssil.knn));
     }
 
@@ -529,10 +517,9 @@ pub fn evaluate_with(
     on_step: &mut dyn FnMut(EvalStep<'_>),
 ) -> core::result::Result<(f64, f64), crate::env::EnvError> {
     let mut env = Env::new(policy.task);
-    let mut seeds = stream(seed, Stream::Eval);
     let (mut wins, mut total) = (0usize, 0.0f64);
     for episode in 0..episodes {
-        let mut obs = env.reset(seeds.next_u64());
+        let mut obs = env.reset(eval_episode_seed(seed, episode));
         let mut success = false;
         for t in 0..MAX_STEPS {
             let action = policy.act(&obs.observation, &obs.desired_goal);
@@ -553,6 +540,17 @@ pub fn evaluate_with(
         wins += success as usize;
     }
     Ok((wins as f64 / episodes.max(1) as f64, total / episodes.max(1) as f64))
+}
+
+/// The env seed of evaluation episode `episode` under `seed`: the `episode`-th draw of the
+/// seed's Eval stream. The playground resets with it, so its episode for seed s is episode 0
+/// of `acssil eval --seed s`.
+pub fn eval_episode_seed(seed: u64, episode: usize) -> u64 {
+    let mut seeds = stream(seed, Stream::Eval);
+    (0..episode).for_each(|_| {
+        seeds.next_u64();
+    });
+    seeds.next_u64()
 }
 
 /// `evaluate_with` without a trace.

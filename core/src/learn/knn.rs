@@ -10,6 +10,30 @@ use std::num::NonZero;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use serde::{Deserialize, Serialize};
 
+/// The keys of the demo-state search in a normalised input space (ac-ssil.md): per state,
+/// [norm_o(o_E), norm_g(g_E)], or norm_o(o_E) alone for `MatchSpace::Obs`. Returns the flat
+/// keys and their dimension. Training and the playground key the demos with this one function.
+pub fn demo_keys(
+    demos: &crate::demos::StateDemos,
+    (obs_mean, obs_std): (&[f32], &[f32]),
+    (goal_mean, goal_std): (&[f32], &[f32]),
+    space: crate::config::MatchSpace,
+) -> (Vec<f32>, usize) {
+    use crate::learn::norm::normalize_into;
+    let with_goal = space == crate::config::MatchSpace::ObsGoal;
+    let dim = demos.task.obs_dim() + if with_goal { crate::env::GOAL_DIM } else { 0 };
+    let mut keys = Vec::with_capacity(demos.episodes * crate::demos::STATES_PER_EPISODE * dim);
+    for e in 0..demos.episodes {
+        for t in 0..crate::demos::STATES_PER_EPISODE {
+            normalize_into(demos.observation(e, t), obs_mean, obs_std, &mut keys);
+            if with_goal {
+                normalize_into(demos.desired_goal(e, t), goal_mean, goal_std, &mut keys);
+            }
+        }
+    }
+    (keys, dim)
+}
+
 /// Which search answers queries.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
