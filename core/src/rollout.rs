@@ -86,3 +86,33 @@ pub fn fixture_digests() -> Vec<RolloutDigest> {
     }
     v
 }
+
+/// Seconds spent stepping and resetting over `episodes` full episodes, and the steps taken;
+/// the policy's own time is left out. `now()` is the caller's clock in seconds (`Instant`
+/// natively, `performance.now()` in the browser), so `acssil bench env` and the wasm
+/// benchmark time the same loop.
+pub fn time_episodes(task: Task, policy: DigestPolicy, episodes: usize, seed: u64, now: &dyn Fn() -> f64) -> (f64, f64, usize) {
+    let mut env = Env::new(task);
+    let mut seeds = stream(seed, Stream::Env);
+    let mut noise = stream(seed, Stream::Actions);
+    let (mut stepping, mut resetting, mut steps) = (0.0, 0.0, 0);
+    let mut action = vec![0.0f32; task.act_dim()];
+    for _ in 0..episodes {
+        let t0 = now();
+        let mut obs = env.reset(seeds.next_u64());
+        resetting += now() - t0;
+        let mut expert = Expert::new(&env).expect("env was just reset");
+        for _ in 0..MAX_STEPS {
+            match policy {
+                DigestPolicy::Expert => action = expert.act(&obs),
+                DigestPolicy::Random => action.iter_mut().for_each(|a| *a = noise.uniform(-1.0, 1.0)),
+            }
+            let t0 = now();
+            let step = env.step(&action).expect("well-formed action");
+            stepping += now() - t0;
+            steps += 1;
+            obs = step.obs;
+        }
+    }
+    (stepping, resetting, steps)
+}

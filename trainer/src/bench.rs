@@ -1,8 +1,9 @@
 //! `acssil bench`: speed measurements, printed as JSON lines.
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use acssil_core::env::{expert::Expert, Env, Task, MAX_STEPS};
+use acssil_core::env::Task;
+use acssil_core::rollout::{time_episodes, DigestPolicy};
 use acssil_core::seed::{stream, Stream};
 use clap::{Args, Subcommand};
 
@@ -36,38 +37,6 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     }
 }
 
-#[derive(Clone, Copy)]
-enum Policy {
-    Expert,
-    Random,
-}
-
-/// Times `episodes` full episodes; the policy's own time is left out of both rates.
-fn time_episodes(task: Task, policy: Policy, episodes: usize, seed: u64) -> (Duration, Duration, usize) {
-    let mut env = Env::new(task);
-    let mut seeds = stream(seed, Stream::Env);
-    let mut noise = stream(seed, Stream::Actions);
-    let (mut stepping, mut resetting, mut steps) = (Duration::ZERO, Duration::ZERO, 0);
-    let mut action = vec![0.0f32; task.act_dim()];
-    for _ in 0..episodes {
-        let t0 = Instant::now();
-        let mut obs = env.reset(seeds.next_u64());
-        resetting += t0.elapsed();
-        let mut expert = Expert::new(&env).expect("env was just reset");
-        for _ in 0..MAX_STEPS {
-            match policy {
-                Policy::Expert => action = expert.act(&obs),
-                Policy::Random => action.iter_mut().for_each(|a| *a = noise.uniform(-1.0, 1.0)),
-            }
-            let t0 = Instant::now();
-            let step = env.step(&action).expect("well-formed action");
-            stepping += t0.elapsed();
-            steps += 1;
-            obs = step.obs;
-        }
-    }
-    (stepping, resetting, steps)
-}
 
 fn env_bench(args: EnvBenchArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {
@@ -75,10 +44,12 @@ fn env_bench(args: EnvBenchArgs) -> anyhow::Result<()> {
     }
     let tasks = args.task.map(|t| vec![t]).unwrap_or_else(|| Task::ALL.to_vec());
     for task in tasks {
-        for (policy, name) in [(Policy::Expert, "expert"), (Policy::Random, "random")] {
-            let (stepping, resetting, steps) = time_episodes(task, policy, args.episodes, args.seed);
-            let rate = steps as f64 / stepping.as_secs_f64();
-            let with_reset = steps as f64 / (stepping + resetting).as_secs_f64();
+        for (policy, name) in [(DigestPolicy::Expert, "expert"), (DigestPolicy::Random, "random")] {
+            let start = Instant::now();
+            let clock = || start.elapsed().as_secs_f64();
+            let (stepping, resetting, steps) = time_episodes(task, policy, args.episodes, args.seed, &clock);
+            let rate = steps as f64 / stepping;
+            let with_reset = steps as f64 / (stepping + resetting);
             if args.json {
                 println!(
                     "{}",

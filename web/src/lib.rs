@@ -1,9 +1,17 @@
-//! The wasm face of acssil: core's scenes, stepped from JavaScript. The playground's renderer
-//! builds on this crate; the browser tests run it in headless Chromium.
+//! The wasm face of acssil: core's scenes, stepped from JavaScript, the playground's state
+//! (`playground`), what it draws (`view`) and the wgpu renderer (`render`, browser only).
+//! The browser tests run it in headless Chromium.
 
 use acssil_core::env::{expert::Expert, Env, Task};
-use acssil_core::rollout::{digest, DigestPolicy};
+use acssil_core::rollout::{digest, time_episodes, DigestPolicy};
 use wasm_bindgen::prelude::*;
+
+pub mod playground;
+#[cfg(target_arch = "wasm32")]
+pub mod render;
+pub mod view;
+
+pub use playground::Playground;
 
 fn js_error(e: impl std::fmt::Display) -> JsValue {
     JsValue::from_str(&e.to_string())
@@ -45,6 +53,16 @@ impl WebEnv {
         let expert = self.expert.as_mut().ok_or_else(|| js_error("reset first"))?;
         Ok(expert.act(&obs))
     }
+}
+
+/// Env steps per second over `episodes` expert episodes with resets, timed by the page's
+/// clock around the same loop as `acssil bench env` (`steps_per_s_with_reset`).
+#[wasm_bindgen]
+pub fn bench_env(task: &str, episodes: usize, seed: u64, now: &js_sys::Function) -> Result<f64, JsValue> {
+    let task: Task = task.parse().map_err(js_error)?;
+    let clock = || now.call0(&JsValue::NULL).ok().and_then(|v| v.as_f64()).unwrap_or(0.0) / 1000.0;
+    let (stepping, resetting, steps) = time_episodes(task, DigestPolicy::Expert, episodes.max(1), seed, &clock);
+    Ok(steps as f64 / (stepping + resetting).max(1e-9))
 }
 
 /// The digest of one expert (`policy = "expert"`) or random rollout, as a JS object.
