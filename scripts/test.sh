@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Every test: the native workspace tests, the core build for wasm32, and the web crate's
-# tests in headless Chromium. Ends with one summed "N passed, N failed" line.
+# Every test: the native workspace tests, the core build for wasm32, the web crate's tests in
+# headless Chromium, and the playground end to end (playwright-core driving Debian's
+# Chromium). Ends with one summed "N passed, N failed" line.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,12 +25,17 @@ export CARGO_PROFILE_DEV_DEBUG=false
 run wasm-build cargo build -p acssil-core --target wasm32-unknown-unknown
 CHROMEDRIVER=${CHROMEDRIVER:-/usr/bin/chromedriver} \
   run browser cargo test -p acssil-web --target wasm32-unknown-unknown
+# The page runs the unoptimised build (dependencies optimised), which shares the browser
+# tests' artifacts; `npm start` serves the release build.
+run web-build bash scripts/build-web.sh --dev
+run e2e node tests/e2e/playground.mjs
 
 read -r passed failed < <(cat "$logs"/*.log | awk '/^test result: / {p += $4; f += $6} END {print p + 0, f + 0}')
-browser_ran=$(grep -c '^test result: ok\. [1-9]' "$logs/browser.log" || true)
-if [ "${browser_ran:-0}" -eq 0 ]; then
-  echo "== no browser test ran"
-  status=1
-fi
+for suite in browser e2e; do
+  if ! grep -q '^test result: ok\. [1-9]' "$logs/$suite.log"; then
+    echo "== no $suite test passed"
+    status=1
+  fi
+done
 echo "${passed:-0} passed, ${failed:-0} failed"
 exit $status

@@ -16,3 +16,27 @@ fn shipped_demos_load_and_are_reproducible() {
         assert!(fresh == bytes, "{path} is stale: regenerate it (README, 'Demos')");
     }
 }
+
+/// assets/policies/manifest.json lists exactly the policy files beside it (the playground
+/// fetches only what it lists), and each loads for its task with the method it names.
+#[test]
+fn shipped_policies_match_their_manifest() {
+    let dir = format!("{}/../assets/policies", env!("CARGO_MANIFEST_DIR"));
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!("{dir}/manifest.json")).unwrap()).unwrap();
+    let listed = manifest["policies"].as_object().expect("a 'policies' object");
+    let mut files: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.ends_with(".safetensors"))
+        .collect();
+    files.sort();
+    let mut named: Vec<String> = listed.values().map(|v| v["file"].as_str().unwrap().to_string()).collect();
+    named.sort();
+    assert_eq!(files, named, "manifest.json and the files in {dir} disagree");
+    for (task, entry) in listed {
+        let task: Task = task.parse().unwrap();
+        let bytes = std::fs::read(format!("{dir}/{}", entry["file"].as_str().unwrap())).unwrap();
+        let policy = acssil_core::io::policy::from_bytes(&bytes, task).unwrap();
+        assert_eq!(policy.info.method, entry["method"].as_str().unwrap(), "{task}");
+    }
+}

@@ -73,3 +73,19 @@ fn bench_env_prints_one_json_line_per_policy() {
         assert!(l["steps_per_s_with_reset"].as_f64().unwrap() <= l["steps_per_s"].as_f64().unwrap());
     }
 }
+
+/// The fixture the browser test replays (web/tests/browser.rs) is what `acssil eval --trace`
+/// writes for the shipped NeedlePick policy today, byte for byte.
+#[test]
+fn eval_trace_of_the_shipped_policy_equals_the_browser_fixture() {
+    let root = format!("{}/..", env!("CARGO_MANIFEST_DIR"));
+    let trace = tmp("shipped-trace.jsonl");
+    let policy = format!("{root}/assets/policies/needle-pick.safetensors");
+    let out = acssil(&["eval", "--policy", &policy, "--task", "needle-pick", "--episodes", "1", "--seed", "1", "--trace", trace.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let fixture = std::fs::read_to_string(format!("{root}/tests/fixtures/trace-needle-pick-s1.jsonl")).unwrap();
+    assert!(
+        std::fs::read_to_string(&trace).unwrap() == fixture,
+        "tests/fixtures/trace-needle-pick-s1.jsonl is stale: regenerate it with the command in web/tests/browser.rs"
+    );
+}

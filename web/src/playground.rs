@@ -115,6 +115,9 @@ pub struct Playground {
     success: bool,
     action: Vec<f32>,
     demo_matches_file: Option<bool>,
+    /// The last search and the (episode, step, K) it was for: frames between steps reuse it.
+    cached_matches: Option<((u64, usize, usize), Matches)>,
+    episode_counter: u64,
     pub(crate) camera: OrbitCamera,
 }
 
@@ -143,6 +146,8 @@ impl Playground {
             success: false,
             action: vec![0.0; task.act_dim()],
             demo_matches_file: None,
+            cached_matches: None,
+            episode_counter: 0,
             camera: OrbitCamera { target: glam::Vec3::ZERO, yaw: 0.0, pitch: 0.5, distance: 1.5 },
         };
         pg.reset(1);
@@ -195,6 +200,7 @@ impl Playground {
         self.success = false;
         self.action = vec![0.0; self.task.act_dim()];
         self.demo_matches_file = matches!(self.source, Source::Demo(_)).then_some(true);
+        self.episode_counter += 1;
     }
 
     /// One env step by the chosen policy; a no-op once the episode's 50 steps are done.
@@ -241,6 +247,7 @@ impl Playground {
             self.dropped = Some(p);
         }
         self.matcher = None;
+        self.cached_matches = None;
         Ok(about)
     }
 
@@ -251,6 +258,7 @@ impl Playground {
         self.demos = Some(set.into_state_only());
         self.demo_env_seeds = None;
         self.matcher = None;
+        self.cached_matches = None;
         if matches!(self.source, Source::Demo(_)) {
             self.source = Source::Expert;
         }
@@ -322,6 +330,11 @@ impl Playground {
         self.demo_matches_file = Some(self.demo_matches_file.unwrap_or(true) && same);
     }
 
+    /// The current observation (None before the first reset).
+    pub fn observation(&self) -> Option<acssil_core::env::GoalObs> {
+        self.env.scene().map(|s| s.observe())
+    }
+
     pub fn panel(&self) -> PanelState {
         let jaw = self.env.scene().map(|s| s.arms.iter().map(|a| a.jaw()).collect()).unwrap_or_default();
         PanelState {
@@ -379,6 +392,18 @@ impl Playground {
     }
 
     pub fn nearest(&mut self) -> Matches {
+        let key = (self.episode_counter, self.env.t(), self.k);
+        if let Some((k, m)) = &self.cached_matches {
+            if *k == key {
+                return m.clone();
+            }
+        }
+        let m = self.search();
+        self.cached_matches = Some((key, m.clone()));
+        m
+    }
+
+    fn search(&mut self) -> Matches {
         self.ensure_matcher();
         let space = self.key_space();
         let empty = Matches { rows: vec![], space: String::new(), pseudo_action: None, policy_action: None };

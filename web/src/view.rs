@@ -5,7 +5,7 @@
 use acssil_core::env::gripper::tool_poses;
 use acssil_core::env::{quat_from_pybullet_euler, Scene, Task, DISTANCE_THRESHOLD};
 use glam::Vec3;
-use rapier3d::parry::shape::{Ball, TypedShape};
+use rapier3d::parry::shape::{Ball, Capsule, Cylinder, TypedShape};
 use rapier3d::prelude::*;
 
 /// Floats per vertex: position (3) and colour (4). Normals come from screen-space derivatives
@@ -115,6 +115,16 @@ impl SceneMeshes {
             let mut corners = vec![];
             shape_corners(collider.shape(), &mut corners, &local);
             parts.push(Part { role, body, corners });
+        }
+        // The instrument itself has no collider above the jaw: draw its shaft and clevis so
+        // the tool reads as a tool (along the wrist's -y, away from the tip).
+        for (arm, psm) in scene.arms.iter().enumerate() {
+            let mut corners = vec![];
+            let shaft = Cylinder::new(0.3, 0.007);
+            shape_corners(&shaft, &mut corners, &Pose::from_translation(Vec3::new(0.0, -0.3 - 0.004, 0.0)));
+            let clevis = Capsule::new(Vec3::new(0.0, -0.004, 0.0), Vec3::new(0.0, 0.022, 0.0), 0.0045);
+            shape_corners(&clevis, &mut corners, &Pose::IDENTITY);
+            parts.push(Part { role: Role::Tool { arm, part: 0 }, body: psm.wrist, corners });
         }
         SceneMeshes { parts }
     }
