@@ -34,11 +34,12 @@ const url = `http://127.0.0.1:${server.address().port}/`;
 const browser = await chromium.launch({
   executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
   headless: true,
-  // Headless Chromium paces frames at a few per second unless vsync and the frame-rate limit
-  // are off; with them off, requestAnimationFrame runs as fast as the page can draw.
   args: ['--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', '--ignore-gpu-blocklist',
-    '--disable-gpu-vsync', '--disable-frame-rate-limit',
-    '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run', '--disable-quic'],
+    '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run', '--disable-quic',
+    // Headless Chromium paces frames at a few per second unless vsync and the frame-rate
+    // limit are off; with them off, requestAnimationFrame runs as fast as the page can draw
+    // (but page screenshots stall, so the test itself keeps the default pacing).
+    ...(bench ? ['--disable-gpu-vsync', '--disable-frame-rate-limit'] : [])],
 });
 const page = await browser.newPage({ viewport: { width: 1700, height: 1000 } });
 const problems = [];
@@ -159,7 +160,10 @@ if (bench) {
   });
 
   await check('the canvas shows a rendered scene', async () => {
-    const png = await page.getByTestId('canvas').screenshot();
+    // A clip of the page, not an element screenshot: the canvas redraws every frame, and
+    // an element screenshot waits for it to be "stable".
+    const box = await page.getByTestId('canvas').boundingBox();
+    const png = await page.screenshot({ clip: box });
     await mkdir(join(root, 'test-results'), { recursive: true });
     await writeFile(join(root, 'test-results/playground.png'), await page.screenshot());
     const { pixels, channels, width, height } = decodePng(png);

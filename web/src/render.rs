@@ -41,7 +41,10 @@ fn fs(i: VOut) -> @location(0) vec4<f32> {
     let fade = clamp((distance(u.eye.xyz, i.world) - 0.6) / 3.0, 0.0, 0.45);
     let lit = i.colour.rgb * (0.25 + 0.25 * sky + 0.6 * diffuse) + vec3<f32>(spec);
     let bg = vec3<f32>(0.09, 0.10, 0.13);
-    return vec4<f32>(mix(lit, bg, fade), i.colour.a);
+    var c = mix(lit, bg, fade);
+    // Colours are authored as display values: an sRGB target (light.w = 1) gets them linear.
+    if (u.light.w > 0.5) { c = pow(c, vec3<f32>(2.2)); }
+    return vec4<f32>(c, i.colour.a);
 }
 "#;
 
@@ -240,7 +243,8 @@ impl Renderer {
         let mut u = [0.0f32; 24];
         u[..16].copy_from_slice(&pg.camera.view_projection(aspect).to_cols_array());
         u[16..19].copy_from_slice(&pg.camera.eye().to_array());
-        u[20..23].copy_from_slice(&[0.4, -0.6, 1.0]);
+        let srgb = self.config.format.is_srgb();
+        u[20..24].copy_from_slice(&[0.4, -0.6, 1.0, if srgb { 1.0 } else { 0.0 }]);
         self.queue.write_buffer(&self.uniforms, 0, &bytes(&u));
         self.queue.write_buffer(&self.vertices, 0, &bytes(&tris));
         let frame = match self.surface.get_current_texture() {
@@ -261,7 +265,7 @@ impl Renderer {
                     depth_slice: None,
                     resolve_target: None,
                     ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color { r: 0.09, g: 0.10, b: 0.13, a: 1.0 }),
+                        load: wgpu::LoadOp::Clear(background(srgb)),
                         store: wgpu::StoreOp::Store,
                     },
                 })],
@@ -291,6 +295,12 @@ impl Renderer {
         self.scratch = tris;
         Ok(n)
     }
+}
+
+/// The page's background colour, linearised for an sRGB target.
+fn background(srgb: bool) -> wgpu::Color {
+    let c = |v: f64| if srgb { v.powf(2.2) } else { v };
+    wgpu::Color { r: c(0.09), g: c(0.10), b: c(0.13), a: 1.0 }
 }
 
 fn bytes(v: &[f32]) -> Vec<u8> {

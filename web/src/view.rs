@@ -199,7 +199,7 @@ impl OrbitCamera {
     /// Looking at the tray from the front-right, above, as SurRoL's default view.
     pub fn for_scene(scene: &Scene) -> OrbitCamera {
         let target = 0.5 * (scene.object_com() + scene.goal);
-        OrbitCamera { target, yaw: -2.2, pitch: 0.75, distance: 1.4 }
+        OrbitCamera { target, yaw: -2.2, pitch: 0.6, distance: 1.0 }
     }
 
     pub fn eye(&self) -> Vec3 {
