@@ -137,6 +137,15 @@ if (bench) {
     assert((await text('success')) === 'yes', `success ${await text('success')}, ${await text('status')}`);
   });
 
+  await check('demo playback replays the file exactly', async () => {
+    await page.selectOption('#demo', '7');
+    await page.click('#play-demo');
+    await page.waitForFunction(() => /step 50 /.test(document.querySelector('[data-testid=status]').textContent), null, { timeout: 30000 });
+    const status = await text('status');
+    assert(/demo 7/.test(status) && /replay = file/.test(status), status);
+    assert((await text('success')) === 'yes', 'the demo succeeds');
+  });
+
   await check('K changes the number of match rows', async () => {
     await page.fill('#k', '3');
     await page.dispatchEvent('#k', 'change');
