@@ -35,11 +35,7 @@ const browser = await chromium.launch({
   executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
   headless: true,
   args: ['--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', '--ignore-gpu-blocklist',
-    '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run', '--disable-quic',
-    // Headless Chromium paces frames at a few per second unless vsync and the frame-rate
-    // limit are off; with them off, requestAnimationFrame runs as fast as the page can draw
-    // (but page screenshots stall, so the test itself keeps the default pacing).
-    ...(bench ? ['--disable-gpu-vsync', '--disable-frame-rate-limit'] : [])],
+    '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run', '--disable-quic'],
 });
 const page = await browser.newPage({ viewport: { width: 1700, height: 1000 } });
 const problems = [];
@@ -100,15 +96,24 @@ const backend = await page.evaluate(() => window.__acssil.backend);
 console.log(`renderer: ${backend}`);
 
 if (bench) {
+  // Frames per second over five one-second windows after a warm-up (shader compilation),
+  // with the policy playing and the K = 5 ghosts drawn; and the wasm side of a frame
+  // (triangles, upload, encode: `drawMs`), which bounds what the renderer itself allows.
   await page.getByTestId('play').click();
-  await page.waitForTimeout(4000);
-  const fps = await page.evaluate(() => window.__acssil.fps);
+  await page.waitForTimeout(6000);
+  const windows = [];
+  for (let i = 0; i < 5; i++) {
+    await page.waitForTimeout(1000);
+    windows.push(await page.evaluate(() => window.__acssil.fps));
+  }
+  const fps = windows.sort((a, b) => a - b)[2];
+  const drawMs = await page.evaluate(() => Number(window.__acssil.drawMs.toFixed(2)));
   const steps = await page.evaluate(async () => {
     const m = await import('./web/pkg/acssil_web.js');
     return Object.fromEntries(['needle-pick', 'gauze-retrieve', 'peg-transfer', 'needle-regrasp']
       .map((t) => [t, Math.round(m.bench_env(t, 100, 0n, () => performance.now()))]));
   });
-  console.log(JSON.stringify({ renderer: backend, canvas: '1280x720', fps, wasm_steps_per_s_with_reset: steps }));
+  console.log(JSON.stringify({ renderer: backend, canvas: '1280x720', fps_median: fps, fps_windows: windows, wasm_draw_ms: drawMs, wasm_steps_per_s_with_reset: steps }));
 } else {
   await check('the page starts without errors', async () => {
     assert(['WebGL2', 'WebGPU'].includes(backend), `renderer ${backend}`);

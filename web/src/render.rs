@@ -36,7 +36,11 @@ fn fs(i: VOut) -> @location(0) vec4<f32> {
     let l = normalize(u.light.xyz);
     let diffuse = max(dot(n, l), 0.0);
     let sky = 0.5 + 0.5 * n.z;
-    let spec = pow(max(dot(reflect(-l, n), to_eye), 0.0), 24.0) * 0.25;
+    // A cheap highlight (software WebGL pays for every pow per pixel).
+    let h = max(dot(normalize(l + to_eye), n), 0.0);
+    let h2 = h * h;
+    let h4 = h2 * h2;
+    let spec = h4 * h4 * 0.2;
     // Depth cue: farther surfaces fade slightly towards the background.
     let fade = clamp((distance(u.eye.xyz, i.world) - 0.6) / 3.0, 0.0, 0.45);
     let lit = i.colour.rgb * (0.25 + 0.25 * sky + 0.6 * diffuse) + vec3<f32>(spec);
@@ -122,7 +126,13 @@ pub async fn create_renderer(canvas: HtmlCanvasElement) -> Result<Renderer, JsVa
         })
         .await
         .map_err(err)?;
-    let config = surface.get_default_config(&adapter, w, h).ok_or_else(|| err("the canvas cannot be rendered to"))?;
+    let mut config = surface.get_default_config(&adapter, w, h).ok_or_else(|| err("the canvas cannot be rendered to"))?;
+    // A plain (non-sRGB) target where offered: the colours are display values already, and
+    // the shader then skips a per-pixel pow.
+    let plain = config.format.remove_srgb_suffix();
+    if surface.get_capabilities(&adapter).formats.contains(&plain) {
+        config.format = plain;
+    }
     surface.configure(&device, &config);
 
     let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -291,6 +301,9 @@ impl Renderer {
         }
         self.queue.submit([encoder.finish()]);
         self.queue.present(frame);
+        // Reclaim finished submissions (write_buffer's staging memory) every frame; on WebGL
+        // nothing else polls the device.
+        let _ = self.device.poll(wgpu::PollType::Poll);
         let n = tris.len() / (3 * VERTEX_FLOATS);
         self.scratch = tris;
         Ok(n)
