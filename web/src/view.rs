@@ -226,3 +226,48 @@ impl OrbitCamera {
         proj * view
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use acssil_core::env::{expert::Expert, Env};
+
+    /// A ghost drawn from the live observation sits on the live tool and object.
+    #[test]
+    fn ghost_from_the_current_observation_matches_the_scene() {
+        for task in Task::ALL {
+            let mut env = Env::new(task);
+            let mut obs = env.reset(3);
+            let mut expert = Expert::new(&env).unwrap();
+            for _ in 0..20 {
+                obs = env.step(&expert.act(&obs)).unwrap().obs;
+            }
+            let scene = env.scene().unwrap();
+            let g = ghost_from_observation(task, &obs.observation, &scene.waypoint_links[0]);
+            let near = |a: Pose, b: Pose| {
+                (a.translation - b.translation).length() < 1e-4 && a.rotation.angle_between(b.rotation) < 1e-3
+            };
+            assert!(near(g.object, scene.object_pose()), "{task}: object {:?} vs {:?}", g.object, scene.object_pose());
+            for (i, arm) in scene.arms.iter().enumerate() {
+                assert!(near(g.tools[i][0], arm.wrist_pose()), "{task}: arm {i} wrist");
+            }
+            let meshes = SceneMeshes::new(scene);
+            assert!(meshes.parts.iter().any(|p| p.role == Role::Object && !p.corners.is_empty()), "{task}: object mesh");
+            assert!(meshes.parts.iter().all(|p| p.corners.len() % 3 == 0));
+        }
+    }
+
+    #[test]
+    fn the_camera_stays_above_the_table_and_within_range() {
+        let mut c = OrbitCamera { target: Vec3::ZERO, yaw: 0.0, pitch: 0.5, distance: 1.0 };
+        c.orbit(0.3, 10.0);
+        assert!(c.pitch <= 1.5 && c.eye().z > 0.0);
+        c.orbit(0.0, -10.0);
+        assert!(c.pitch >= 0.05 && c.eye().z > 0.0);
+        c.zoom(1e6);
+        assert_eq!(c.distance, 6.0);
+        let m = c.view_projection(16.0 / 9.0);
+        let p = m.project_point3(c.target);
+        assert!(p.x.abs() < 1e-5 && p.y.abs() < 1e-5 && (0.0..1.0).contains(&p.z), "the target is centred: {p:?}");
+    }
+}
