@@ -87,6 +87,17 @@ enum KeySpace {
     DemoStates,
 }
 
+/// The demo states keyed in one normalised space, with that space's statistics (queries are
+/// normalised with the same ones).
+struct DemoIndex {
+    space: KeySpace,
+    matcher: Matcher,
+    obs_mean: Vec<f32>,
+    obs_std: Vec<f32>,
+    goal_mean: Vec<f32>,
+    goal_std: Vec<f32>,
+}
+
 fn js_error(e: impl std::fmt::Display) -> JsValue {
     JsValue::from_str(&e.to_string())
 }
@@ -107,7 +118,7 @@ pub struct Playground {
     demos: Option<StateDemos>,
     demo_collection_seed: u64,
     demo_env_seeds: Option<Vec<u64>>,
-    matcher: Option<(KeySpace, Matcher, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>)>,
+    index: Option<DemoIndex>,
     k: usize,
     seed: u64,
     random: Rng32,
@@ -138,7 +149,7 @@ impl Playground {
             demos: None,
             demo_collection_seed: 0,
             demo_env_seeds: None,
-            matcher: None,
+            index: None,
             k: 5,
             seed: 1,
             random: Rng32::from_seed(0),
@@ -246,7 +257,7 @@ impl Playground {
         } else {
             self.dropped = Some(p);
         }
-        self.matcher = None;
+        self.index = None;
         self.cached_matches = None;
         Ok(about)
     }
@@ -257,7 +268,7 @@ impl Playground {
         let n = set.episodes;
         self.demos = Some(set.into_state_only());
         self.demo_env_seeds = None;
-        self.matcher = None;
+        self.index = None;
         self.cached_matches = None;
         if matches!(self.source, Source::Demo(_)) {
             self.source = Source::Expert;
@@ -372,7 +383,7 @@ impl Playground {
 
     fn ensure_matcher(&mut self) {
         let space = self.key_space();
-        if self.matcher.as_ref().is_some_and(|m| m.0 == space) {
+        if self.index.as_ref().is_some_and(|m| m.space == space) {
             return;
         }
         let Some(d) = &self.demos else { return };
@@ -388,7 +399,8 @@ impl Playground {
             }
         };
         let (keys, dim) = demo_keys(d, (&om, &os), (&gm, &gs), MatchSpace::ObsGoal);
-        self.matcher = Some((space, Matcher::new(keys, dim, KnnBackend::KdTree), om, os, gm, gs));
+        let matcher = Matcher::new(keys, dim, KnnBackend::KdTree);
+        self.index = Some(DemoIndex { space, matcher, obs_mean: om, obs_std: os, goal_mean: gm, goal_std: gs });
     }
 
     pub fn nearest(&mut self) -> Matches {
@@ -407,11 +419,12 @@ impl Playground {
         self.ensure_matcher();
         let space = self.key_space();
         let empty = Matches { rows: vec![], space: String::new(), pseudo_action: None, policy_action: None };
-        let (Some((_, matcher, om, os, gm, gs)), Some(scene)) = (&self.matcher, self.env.scene()) else { return empty };
+        let (Some(index), Some(scene)) = (&self.index, self.env.scene()) else { return empty };
         let obs = scene.observe();
         let mut q = vec![];
-        normalize_into(&obs.observation, om, os, &mut q);
-        normalize_into(&obs.desired_goal, gm, gs, &mut q);
+        normalize_into(&obs.observation, &index.obs_mean, &index.obs_std, &mut q);
+        normalize_into(&obs.desired_goal, &index.goal_mean, &index.goal_std, &mut q);
+        let matcher = &index.matcher;
         let found = matcher.nearest(&q, self.k);
         let rows = found
             .iter()
