@@ -151,6 +151,7 @@ if (bench) {
     const status = await text('status');
     assert(/demo 7/.test(status) && /replay = file/.test(status), status);
     assert((await text('success')) === 'yes', 'the demo succeeds');
+    assert((await page.getByTestId('policy-select').inputValue()) === 'demo', 'the policy select shows the playback');
   });
 
   await check('K changes the number of match rows', async () => {
