@@ -211,10 +211,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             if dir.join("checkpoint.safetensors").exists() || dir.join("metrics.csv").exists() {
                 bail!("{} already holds a run; continue it with --resume {0}, or pick another --out", dir.display());
             }
-            let demos = cfg.method.uses_demos().then(|| load_demos(cfg.task, args.demos.as_deref())).transpose()?;
+            // One read of the demo file: with the ablation it carries the actions too, and the
+            // SSIL methods get its state-only view.
+            let with_actions =
+                cfg.replay.demo_transitions.then(|| load_demos_with_actions(cfg.task, args.demos.as_deref())).transpose()?;
+            let demos = match (&with_actions, cfg.method.uses_demos()) {
+                (_, false) => None,
+                (Some(set), true) => Some(set.clone().into_state_only()),
+                (None, true) => Some(load_demos(cfg.task, args.demos.as_deref())?),
+            };
             let mut trainer = Trainer::new(&cfg, demos)?;
-            if cfg.replay.demo_transitions {
-                trainer.store_demo_transitions(&load_demos_with_actions(cfg.task, args.demos.as_deref())?)?;
+            if let Some(set) = &with_actions {
+                trainer.store_demo_transitions(set)?;
             }
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let run = serde_json::json!({

@@ -13,7 +13,7 @@ pub mod view;
 
 pub use playground::Playground;
 
-fn js_error(e: impl std::fmt::Display) -> JsValue {
+pub(crate) fn js_error(e: impl std::fmt::Display) -> JsValue {
     JsValue::from_str(&e.to_string())
 }
 

@@ -13,6 +13,7 @@ use acssil_core::seed::{stream, Rng32, Stream};
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
+use crate::js_error;
 use crate::view::{ghost_from_observation, goal_sphere, Ghost, OrbitCamera, SceneMeshes};
 
 /// Who acts.
@@ -96,10 +97,6 @@ struct DemoIndex {
     obs_std: Vec<f32>,
     goal_mean: Vec<f32>,
     goal_std: Vec<f32>,
-}
-
-fn js_error(e: impl std::fmt::Display) -> JsValue {
-    JsValue::from_str(&e.to_string())
 }
 
 fn to_js<T: Serialize>(v: &T) -> Result<JsValue, JsValue> {
