@@ -76,9 +76,18 @@ fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
     assert_eq!(matcher.len(), 4 * 51);
     let mut rng = Rng32::from_seed(1);
     let queries: Vec<f32> = (0..3 * 22).map(|_| rng.normal()).collect();
-    let (labels, _) = agent.pseudo_labels(&queries, &|| 0.0).unwrap();
-    let labels = labels.to_vec2::<f32>().unwrap();
-    for (i, q) in queries.chunks_exact(22).enumerate() {
+    // A second batch that repeats a query of the first and adds one near it: the batches
+    // share neighbours, which the one forward over distinct demo states must keep apart.
+    let mut second: Vec<f32> = queries[22..44].to_vec();
+    second.extend(queries[..22].iter().map(|v| v + 0.01));
+    let (sets, _) = agent.pseudo_labels(&[&queries, &second], &|| 0.0).unwrap();
+    assert_eq!(sets.len(), 2);
+    let first = sets[0].to_vec2::<f32>().unwrap();
+    let repeated = sets[1].to_vec2::<f32>().unwrap();
+    assert_eq!(repeated[0], first[1], "the same query gets the same label in either batch");
+    let all_queries: Vec<f32> = queries.iter().chain(&second).copied().collect();
+    let labels: Vec<Vec<f32>> = first.into_iter().chain(repeated).collect();
+    for (i, q) in all_queries.chunks_exact(22).enumerate() {
         // By hand: the 5 nearest keys by brute force, the target actor at each, their mean.
         let mut mean = vec![0.0f32; 5];
         for (_, j) in matcher.brute_force(q, 5) {

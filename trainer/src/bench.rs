@@ -81,11 +81,17 @@ pub struct UpdateBenchArgs {
     /// One JSON line per method and thread count.
     #[arg(long)]
     json: bool,
+    /// Override one config key, as for `acssil train`, e.g. --set ssil.knn='"gemm"'.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
 }
 
 /// A trainer with a full-ish replay (random episodes) and the shipped demos, ready to update.
-fn bench_trainer(task: Task, method: acssil_core::config::Method) -> anyhow::Result<acssil_core::learn::agent::Trainer> {
+fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]) -> anyhow::Result<acssil_core::learn::agent::Trainer> {
     let mut cfg = acssil_core::config::Config { task, method, ..Default::default() };
+    for s in set {
+        cfg = crate::train::apply_set(&cfg, s)?;
+    }
     cfg.train.seed_episodes = 40;
     cfg.train.updates_per_episode = 0;
     let demos = crate::train::load_demos(task, None)?;
@@ -102,7 +108,7 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
     let start = Instant::now();
     let clock = move || start.elapsed().as_secs_f64();
     for method in methods {
-        let mut t = bench_trainer(args.task, method)?;
+        let mut t = bench_trainer(args.task, method, &args.set)?;
         let mut rng = stream(7, Stream::Replay);
         for _ in 0..20 {
             t.agent.update(&t.replay, &mut rng, 0, &clock)?;
@@ -116,12 +122,17 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
         let threads = candle_core::utils::get_num_threads();
         let line = serde_json::json!({
             "bench": "update", "task": args.task.name(), "method": method.name(), "batch": 128,
-            "threads": threads, "ms_per_update": ms, "knn_ms_per_update": knn * 1e3 / args.iterations as f64,
+            "threads": threads, "knn": t.agent.cfg.ssil.knn, "ms_per_update": ms,
+            "knn_ms_per_update": knn * 1e3 / args.iterations as f64,
         });
-        if args.json { println!("{line}") } else { println!("{method}: {ms:.2} ms per update ({threads} threads)") }
+        if args.json {
+            println!("{line}")
+        } else {
+            println!("{method}: {ms:.2} ms per update ({threads} threads, k-NN by {:?})", t.agent.cfg.ssil.knn)
+        }
     }
     // k-NN per batch of 128 queries: kiddo against brute force, same keys, same queries.
-    let t = bench_trainer(args.task, Method::AcSsil)?;
+    let t = bench_trainer(args.task, Method::AcSsil, &[])?;
     let matcher = t.agent.matcher().expect("SSIL builds a matcher");
     let mut rng = stream(8, Stream::Replay);
     let batch = t.replay.sample(128, 0.8, &mut rng);

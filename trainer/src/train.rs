@@ -75,7 +75,7 @@ fn read_demo_file(task: Task, path: Option<&Path>) -> anyhow::Result<(PathBuf, V
 }
 
 /// Applies `key=value` to the config through its TOML form, so unknown keys are refused.
-fn apply_set(cfg: &Config, assignment: &str) -> anyhow::Result<Config> {
+pub fn apply_set(cfg: &Config, assignment: &str) -> anyhow::Result<Config> {
     let (key, value) = assignment.split_once('=').with_context(|| format!("--set {assignment:?}: expected KEY=VALUE"))?;
     let mut root = toml::Value::try_from(cfg)?;
     let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))

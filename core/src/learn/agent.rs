@@ -177,33 +177,60 @@ impl Agent {
     }
 
     /// SSIL pseudo labels, eq. 7: a_SSIL(s) = (1/K) Σ_{s_E ∈ kNN(s)} π'(s_E), with the target
-    /// actor and no gradient. `inputs` are normalised [o, g] rows.
-    pub fn pseudo_labels(&self, inputs: &[f32], now: &dyn Fn() -> f64) -> Result<(Tensor, f64)> {
+    /// actor and no gradient, for each batch of normalised [o, g] rows in `batches`. One
+    /// target-actor forward covers every batch, over the distinct neighbours only (many
+    /// queries share demo states), and seconds spent in the k-NN search come back beside.
+    pub fn pseudo_labels(&self, batches: &[&[f32]], now: &dyn Fn() -> f64) -> Result<(Vec<Tensor>, f64)> {
         let matcher = self.matcher.as_ref().expect("SSIL methods build a matcher");
         let d = self.task().obs_dim() + GOAL_DIM;
         let o = self.task().obs_dim();
         let k = self.cfg.ssil.k_neighbours.min(matcher.len());
-        let b = inputs.len() / d;
-        let mut x = Vec::with_capacity(b * k * d);
-        let t0 = now();
-        let keys: Vec<f32> = match self.cfg.ssil.match_space {
-            MatchSpace::ObsGoal => inputs.to_vec(),
-            MatchSpace::Obs => inputs.chunks_exact(d).flat_map(|row| row[..o].to_vec()).collect(),
-        };
-        let neighbours = matcher.nearest_batch(&keys, k);
-        for (row, nn) in inputs.chunks_exact(d).zip(neighbours) {
-            for (_, j) in nn {
-                x.extend_from_slice(matcher.key(j));
-                if self.cfg.ssil.match_space == MatchSpace::Obs {
-                    // Keys hold only the observation; the label is for the query's goal.
-                    x.extend_from_slice(&row[o..]);
+        let obs_only = self.cfg.ssil.match_space == MatchSpace::Obs;
+        let mut knn = 0.0;
+        // Rows fed to the target actor, and for each batch the row of every (query, neighbour).
+        let (mut x, mut rows) = (vec![], 0usize);
+        let mut row_of_demo = vec![u32::MAX; matcher.len()];
+        let mut gathers = vec![];
+        for inputs in batches {
+            let t0 = now();
+            let keys: Vec<f32> = if obs_only {
+                inputs.chunks_exact(d).flat_map(|row| row[..o].to_vec()).collect()
+            } else {
+                inputs.to_vec()
+            };
+            let neighbours = matcher.nearest_batch(&keys, k);
+            knn += now() - t0;
+            let mut gather = Vec::with_capacity(neighbours.len() * k);
+            for (query, nn) in inputs.chunks_exact(d).zip(neighbours) {
+                for (_, j) in nn {
+                    if obs_only {
+                        // Keys hold only the observation; the label is for the query's goal,
+                        // so each (query, neighbour) is its own row.
+                        x.extend_from_slice(matcher.key(j));
+                        x.extend_from_slice(&query[o..]);
+                    } else if row_of_demo[j] == u32::MAX {
+                        row_of_demo[j] = rows as u32;
+                        x.extend_from_slice(matcher.key(j));
+                    } else {
+                        gather.push(row_of_demo[j]);
+                        continue;
+                    }
+                    gather.push(rows as u32);
+                    rows += 1;
                 }
             }
+            gathers.push(gather);
         }
-        let knn = now() - t0;
-        let x = Tensor::from_vec(x, (b * k, d), &self.device)?;
-        let a = self.actor_target.forward_frozen(&x)?.tanh()?;
-        let labels = a.reshape((b, k, self.task().act_dim()))?.mean(1)?.detach();
+        let x = Tensor::from_vec(x, (rows, d), &self.device)?;
+        let actions = self.actor_target.forward_frozen(&x)?.tanh()?.detach();
+        let labels = gathers
+            .into_iter()
+            .map(|gather| {
+                let b = gather.len() / k;
+                let index = Tensor::from_vec(gather, b * k, &self.device)?;
+                Ok(actions.index_select(&index, 0)?.reshape((b, k, self.task().act_dim()))?.mean(1)?)
+            })
+            .collect::<Result<_>>()?;
         Ok((labels, knn))
     }
 
@@ -222,18 +249,18 @@ impl Agent {
         let s2 = Tensor::from_slice(&s2_rows, (bs, d), &self.device)?;
         let a = Tensor::from_vec(batch.actions, (bs, a_dim), &self.device)?;
         let r = Tensor::from_vec(batch.rewards, (bs, 1), &self.device)?;
-        let mut knn_seconds = 0.0;
 
         // Critic, eq. 9: y = clamp(r + γ (Q'(s', a') - α d(a', a_SSIL(s'))), -clip, 0), a' = π'(s').
         let a2 = self.actor_target.forward_frozen(&s2)?.tanh()?;
         let q2 = self.critic_target.forward_frozen(&Tensor::cat(&[&s2, &a2], 1)?)?;
-        let labels2 = if ssil_critic {
-            let (labels2, t) = self.pseudo_labels(&s2_rows, now)?;
-            knn_seconds += t;
-            Some(labels2)
-        } else {
-            None
-        };
+        // Both label sets at once: the target actor is fixed until the Polyak step below.
+        let wanted: Vec<&[f32]> = [(ssil_critic, &s2_rows), (ssil_actor, &s_rows)]
+            .into_iter()
+            .filter_map(|(used, rows)| used.then_some(rows.as_slice()))
+            .collect();
+        let (mut label_sets, knn_seconds) = if wanted.is_empty() { (vec![], 0.0) } else { self.pseudo_labels(&wanted, now)? };
+        let labels = if ssil_actor { label_sets.pop() } else { None };
+        let labels2 = if ssil_critic { label_sets.pop() } else { None };
         let clip = if ssil_critic { cfg.ssil.critic_clip } else { cfg.ddpg.clip_return };
         let y = critic_target(&r, &q2, labels2.as_ref().map(|l| (&a2, l)), cfg.ddpg.gamma, alpha, clip, cfg.ssil.distance)?;
         let q = self.critic.forward(&Tensor::cat(&[&s, &a], 1)?)?;
@@ -244,13 +271,6 @@ impl Agent {
         // Actor, eq. 8: -mean Q(s, π(s)) + α mean d(π(s), a_SSIL(s)) + λ mean π(s)².
         let pi = self.actor.forward(&s)?.tanh()?;
         let q_pi = self.critic.forward_frozen(&Tensor::cat(&[&s, &pi], 1)?)?;
-        let labels = if ssil_actor {
-            let (labels, t) = self.pseudo_labels(&s_rows, now)?;
-            knn_seconds += t;
-            Some(labels)
-        } else {
-            None
-        };
         let terms = actor_loss(&q_pi, &pi, labels.as_ref(), cfg.ddpg.action_l2, alpha, cfg.ssil.distance)?;
         let (actor_loss, q_mean) = (terms.total, terms.q_mean);
         let ssil_distance = terms.ssil_distance.map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);

@@ -3,6 +3,8 @@
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 
+use crate::learn::ops::{affine, BiasAdd, Map2, Map3};
+
 use crate::seed::Rng32;
 
 /// A multilayer perceptron: Linear-ReLU-...-Linear. Weights are [out, in] as in PyTorch.
@@ -48,10 +50,7 @@ impl Mlp {
         let mut h = x.clone();
         let last = self.layers.len() - 1;
         for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.matmul(&param(w.as_tensor()).t()?)?.broadcast_add(&param(b.as_tensor()))?;
-            if i < last {
-                h = h.relu()?;
-            }
+            h = h.matmul(&param(w.as_tensor()).t()?)?.apply_op2(&param(b.as_tensor()), BiasAdd { relu: i < last })?;
         }
         Ok(h)
     }
@@ -60,11 +59,11 @@ impl Mlp {
         self.layers.iter().flat_map(|(w, b)| [w.clone(), b.clone()]).collect()
     }
 
-    /// target <- (1 - tau) target + tau source, for every parameter.
+    /// target <- (1 - tau) target + tau source, for every parameter, in place.
     pub fn polyak_from(&self, source: &Mlp, tau: f64) -> Result<()> {
+        let (keep, take) = ((1.0 - tau) as f32, tau as f32);
         for (t, s) in self.vars().iter().zip(source.vars()) {
-            let next = ((t.as_tensor() * (1.0 - tau))? + (s.as_tensor() * tau)?)?;
-            t.set(&next)?;
+            t.as_tensor().inplace_op2(s.as_tensor(), &Map2("polyak", |t, s| affine(t, keep, 0.0) + affine(s, take, 0.0)))?;
         }
         Ok(())
     }
@@ -110,18 +109,26 @@ impl Adam {
         Ok(Adam { vars, m, v, t: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 })
     }
 
+    /// One Adam step, in place: three fused passes per parameter instead of a dozen tensor
+    /// ops. Each f32 operation is the one candle's ops did, in the same order, so the numbers
+    /// are bit for bit those of `t * b1 + g * (1 - b1)` etc. written with tensors.
     pub fn step(&mut self, grads: &candle_core::backprop::GradStore) -> Result<()> {
         self.t += 1;
-        let scale_m = 1.0 / (1.0 - self.beta1.powi(self.t as i32));
-        let scale_v = 1.0 / (1.0 - self.beta2.powi(self.t as i32));
+        let scale_m = (1.0 / (1.0 - self.beta1.powi(self.t as i32))) as f32;
+        let scale_v = (1.0 / (1.0 - self.beta2.powi(self.t as i32))) as f32;
+        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
+        let (one_b1, one_b2) = ((1.0 - self.beta1) as f32, (1.0 - self.beta2) as f32);
+        let (eps, lr) = (self.eps as f32, self.lr as f32);
         for ((theta, m), v) in self.vars.iter().zip(&self.m).zip(&self.v) {
             let Some(g) = grads.get(theta) else { continue };
-            let next_m = ((m.as_tensor() * self.beta1)? + (g * (1.0 - self.beta1))?)?;
-            let next_v = ((v.as_tensor() * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
-            let step = ((&next_m * scale_m)? / ((&next_v * scale_v)?.sqrt()? + self.eps)?)?;
-            theta.set(&(theta.as_tensor() - (step * self.lr)?)?)?;
-            m.set(&next_m)?;
-            v.set(&next_v)?;
+            let g = g.contiguous()?;
+            m.as_tensor().inplace_op2(&g, &Map2("adam.m", |m, g| affine(m, b1, 0.0) + affine(g, one_b1, 0.0)))?;
+            v.as_tensor().inplace_op2(&g, &Map2("adam.v", |v, g| affine(v, b2, 0.0) + affine(g * g, one_b2, 0.0)))?;
+            let update = |theta: f32, m: f32, v: f32| {
+                let step = affine(m, scale_m, 0.0) / affine(affine(v, scale_v, 0.0).sqrt(), 1.0, eps);
+                theta - affine(step, lr, 0.0)
+            };
+            theta.as_tensor().inplace_op3(m.as_tensor(), v.as_tensor(), &Map3("adam.theta", update))?;
         }
         Ok(())
     }
@@ -152,6 +159,42 @@ mod tests {
         tgt.load_vecs(&[vec![0.0], vec![4.0]]).unwrap();
         tgt.polyak_from(&src, 0.25).unwrap();
         assert_eq!(tgt.to_vecs().unwrap(), vec![vec![0.25], vec![3.5]]);
+    }
+
+    /// The fused in-place Adam and Polyak give bit for bit what the same formulas written with
+    /// candle tensor ops give, over several steps with random gradients.
+    #[test]
+    fn fused_adam_and_polyak_equal_the_tensor_formulas() {
+        let dev = Device::Cpu;
+        let net = Mlp::new(&[3, 4, 2], &mut Rng32::from_seed(4), &dev).unwrap();
+        let target = net.duplicate().unwrap();
+        let mut opt = Adam::new(net.vars(), 1e-3).unwrap();
+        let mut params = net.to_vecs().unwrap();
+        let mut target_params = params.clone();
+        let (mut m, mut v): (Vec<Tensor>, Vec<Tensor>) =
+            net.vars().iter().map(|p| (p.zeros_like().unwrap(), p.zeros_like().unwrap())).unzip();
+        let mut rng = Rng32::from_seed(9);
+        for t in 1..=5 {
+            let x = Tensor::from_vec((0..6).map(|_| rng.normal()).collect::<Vec<f32>>(), (2, 3), &dev).unwrap();
+            let grads = net.forward(&x).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
+            let (scale_m, scale_v) = (1.0 / (1.0 - 0.9f64.powi(t)), 1.0 / (1.0 - 0.999f64.powi(t)));
+            for (i, var) in net.vars().iter().enumerate() {
+                let g = grads.get(var).unwrap();
+                let theta = Tensor::from_slice(&params[i], var.shape(), &dev).unwrap();
+                m[i] = ((&m[i] * 0.9).unwrap() + (g * (1.0 - 0.9)).unwrap()).unwrap();
+                v[i] = ((&v[i] * 0.999).unwrap() + (g.sqr().unwrap() * (1.0 - 0.999)).unwrap()).unwrap();
+                let step = ((&m[i] * scale_m).unwrap() / ((&v[i] * scale_v).unwrap().sqrt().unwrap() + 1e-8).unwrap()).unwrap();
+                params[i] = (theta - (step * 1e-3).unwrap()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                let tp = Tensor::from_slice(&target_params[i], var.shape(), &dev).unwrap();
+                let sp = Tensor::from_slice(&params[i], var.shape(), &dev).unwrap();
+                let next = ((tp * (1.0 - 0.005)).unwrap() + (sp * 0.005).unwrap()).unwrap();
+                target_params[i] = next.flatten_all().unwrap().to_vec1().unwrap();
+            }
+            opt.step(&grads).unwrap();
+            target.polyak_from(&net, 0.005).unwrap();
+            assert_eq!(net.to_vecs().unwrap(), params, "Adam, step {t}");
+            assert_eq!(target.to_vecs().unwrap(), target_params, "Polyak, step {t}");
+        }
     }
 
     #[test]

@@ -4,5 +4,6 @@ pub mod agent;
 pub mod knn;
 pub mod mlp;
 pub mod norm;
+pub mod ops;
 pub mod policy;
 pub mod replay;
