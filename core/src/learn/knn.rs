@@ -115,23 +115,31 @@ impl Matcher {
         let b = queries.len() / self.dim;
         let scores = candle_core::Tensor::from_slice(queries, (b, self.dim), keys.device())
             .and_then(|q| q.matmul(&keys.t()?))
-            .and_then(|s| s.to_vec2::<f32>());
+            .and_then(|s| s.flatten_all()?.to_vec1::<f32>());
         let Ok(scores) = scores else {
             return queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
         };
         let shortlist = (k + 3).min(self.len());
+        if shortlist == 0 {
+            return vec![vec![]; b];
+        }
         queries
             .chunks_exact(self.dim)
-            .zip(scores)
+            .zip(scores.chunks_exact(self.len()))
             .map(|(q, row)| {
                 let qn: f32 = q.iter().map(|v| v * v).sum();
-                let mut approx: Vec<(f32, usize)> =
-                    row.iter().zip(norms).enumerate().map(|(i, (s, n))| (qn + n - 2.0 * s, i)).collect();
-                if shortlist == 0 {
-                    return vec![];
+                // The shortlist by |q|² + |k|² - 2 q·k in one pass, kept sorted; most keys
+                // fail the first comparison, which is what makes this cheaper than a select.
+                let mut approx: Vec<(f32, usize)> = Vec::with_capacity(shortlist + 1);
+                for (i, (s, n)) in row.iter().zip(norms).enumerate() {
+                    let d = qn + n - 2.0 * s;
+                    if approx.len() < shortlist || d < approx[shortlist - 1].0 {
+                        let at = approx.partition_point(|a| a.0 <= d);
+                        approx.insert(at, (d, i));
+                        approx.truncate(shortlist);
+                    }
                 }
-                approx.select_nth_unstable_by(shortlist - 1, |a, b| a.0.total_cmp(&b.0));
-                let mut exact: Vec<(f32, usize)> = approx[..shortlist]
+                let mut exact: Vec<(f32, usize)> = approx
                     .iter()
                     .map(|&(_, i)| (self.key(i).iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum(), i))
                     .collect();
