@@ -3,7 +3,7 @@
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 
-use crate::learn::ops::{affine, BiasAdd, Map2, Map3};
+use crate::learn::ops::{affine, BiasAdd, Linear, Map2, Map3};
 
 use crate::seed::Rng32;
 
@@ -50,7 +50,7 @@ impl Mlp {
         let mut h = x.clone();
         let last = self.layers.len() - 1;
         for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.matmul(&param(w.as_tensor()).t()?)?.apply_op2(&param(b.as_tensor()), BiasAdd { relu: i < last })?;
+            h = h.apply_op2(&param(w.as_tensor()), Linear)?.apply_op2(&param(b.as_tensor()), BiasAdd { relu: i < last })?;
         }
         Ok(h)
     }

@@ -3,6 +3,7 @@
 //! replaces, so a run gives bit for bit the numbers it gave with the plain ops (a test holds
 //! the fused layer equal to matmul + broadcast_add + relu, forward and backward).
 
+use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, InplaceOp2, InplaceOp3, Layout, Result, Shape, Tensor};
 
 /// candle's affine op on one f32 (`Tensor * f64` is `affine(mul, 0)`, `+ f64` is `affine(1, add)`).
@@ -62,6 +63,35 @@ impl<F: Fn(f32, f32, f32) -> f32> InplaceOp3 for Map3<F> {
     }
 }
 
+
+/// x·Wᵀ for x of [rows, in] and W of [out, in] (PyTorch's layout), by the same GEMM call as
+/// candle's `x.matmul(&w.t())`. Backward gives dW = gradᵀ·x directly in W's layout (candle
+/// goes through xᵀ·grad and a strided transpose-add) and skips the gradient of an operand
+/// that does not track one: a frozen critic's weights, a batch of states.
+pub struct Linear;
+
+impl CustomOp2 for Linear {
+    fn name(&self) -> &'static str {
+        "linear"
+    }
+
+    fn cpu_fwd(&self, x: &CpuStorage, xl: &Layout, w: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let ([rows, fan_in], [fan_out, w_in]) = (xl.dims(), wl.dims()) else {
+            candle_core::bail!("linear: needs [rows, in] and [out, in], got {:?} and {:?}", xl.dims(), wl.dims())
+        };
+        if fan_in != w_in {
+            candle_core::bail!("linear: input of {fan_in} for weights of {w_in}");
+        }
+        let out = x.matmul(w, (1, *rows, *fan_out, *fan_in), xl, &wl.transpose(0, 1)?)?;
+        Ok((out, Shape::from((*rows, *fan_out))))
+    }
+
+    fn bwd(&self, x: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad_x = x.track_op().then(|| grad.matmul(w)).transpose()?;
+        let grad_w = w.track_op().then(|| grad.t()?.matmul(x)).transpose()?;
+        Ok((grad_x, grad_w))
+    }
+}
 
 /// A linear layer's tail, `relu(h + b)` (or `h + b` for the output layer) with h = x·Wᵀ of
 /// shape [rows, cols] and b of [cols], as one op: one pass forward and, backward, the mask and
@@ -152,11 +182,11 @@ mod tests {
     /// The fused layer against candle's own ops: the same outputs and the same gradients for
     /// x, W and b, bit for bit, with some pre-activations exactly zero.
     #[test]
-    fn bias_add_equals_matmul_broadcast_add_relu_bit_for_bit() {
+    fn linear_and_bias_add_equal_matmul_broadcast_add_relu_bit_for_bit() {
         let dev = Device::Cpu;
         let mut rng = crate::seed::Rng32::from_seed(5);
         let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal()).collect() };
-        let (rows, fan_in, cols) = (7, 5, 6);
+        let (rows, fan_in, cols) = (128, 27, 256);
         let x = Var::from_vec(draw(rows * fan_in), (rows, fan_in), &dev).unwrap();
         let w = Var::from_vec(draw(cols * fan_in), (cols, fan_in), &dev).unwrap();
         let mut bias = draw(cols);
@@ -167,7 +197,7 @@ mod tests {
         let upstream = Tensor::from_vec(draw(rows * cols), (rows, cols), &dev).unwrap();
         for relu in [true, false] {
             let h = x.as_tensor().matmul(&w.as_tensor().t().unwrap()).unwrap();
-            let fused = h.apply_op2(b.as_tensor(), BiasAdd { relu }).unwrap();
+            let fused = x.as_tensor().apply_op2(w.as_tensor(), Linear).unwrap().apply_op2(b.as_tensor(), BiasAdd { relu }).unwrap();
             let mut plain = h.broadcast_add(b.as_tensor()).unwrap();
             if relu {
                 plain = plain.relu().unwrap();
