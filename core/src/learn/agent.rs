@@ -186,22 +186,22 @@ impl Agent {
         let o = self.task().obs_dim();
         let k = self.cfg.ssil.k_neighbours.min(matcher.len());
         let obs_only = self.cfg.ssil.match_space == MatchSpace::Obs;
-        let mut knn = 0.0;
+        // One search for every batch's queries.
+        let t0 = now();
+        let keys: Vec<f32> = if obs_only {
+            batches.iter().flat_map(|rows| rows.chunks_exact(d)).flat_map(|row| row[..o].to_vec()).collect()
+        } else {
+            batches.concat()
+        };
+        let mut neighbours = matcher.nearest_batch(&keys, k).into_iter();
+        let knn = now() - t0;
         // Rows fed to the target actor, and for each batch the row of every (query, neighbour).
         let (mut x, mut rows) = (vec![], 0usize);
         let mut row_of_demo = vec![u32::MAX; matcher.len()];
         let mut gathers = vec![];
         for inputs in batches {
-            let t0 = now();
-            let keys: Vec<f32> = if obs_only {
-                inputs.chunks_exact(d).flat_map(|row| row[..o].to_vec()).collect()
-            } else {
-                inputs.to_vec()
-            };
-            let neighbours = matcher.nearest_batch(&keys, k);
-            knn += now() - t0;
-            let mut gather = Vec::with_capacity(neighbours.len() * k);
-            for (query, nn) in inputs.chunks_exact(d).zip(neighbours) {
+            let mut gather = Vec::with_capacity(inputs.len() / d * k);
+            for (query, nn) in inputs.chunks_exact(d).zip(neighbours.by_ref()) {
                 for (_, j) in nn {
                     if obs_only {
                         // Keys hold only the observation; the label is for the query's goal,

@@ -113,30 +113,45 @@ impl Matcher {
             return queries.chunks_exact(self.dim).map(|q| self.nearest(q, k)).collect();
         };
         let b = queries.len() / self.dim;
-        let scores = candle_core::Tensor::from_slice(queries, (b, self.dim), keys.device())
-            .and_then(|q| q.matmul(&keys.t()?))
-            .and_then(|s| s.flatten_all()?.to_vec1::<f32>());
+        let scores = candle_core::Tensor::from_slice(queries, (b, self.dim), keys.device()).and_then(|q| q.matmul(&keys.t()?));
         let Ok(scores) = scores else {
             return queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
         };
+        // Read the product where it lies rather than copying its b x keys floats out.
+        let (storage, layout) = scores.storage_and_layout();
+        let (candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)), Some((start, end))) = (&*storage, layout.contiguous_offsets())
+        else {
+            return queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
+        };
+        let scores = &v[start..end];
         let shortlist = (k + 3).min(self.len());
         if shortlist == 0 {
             return vec![vec![]; b];
         }
+        let mut distances = vec![0f32; self.len()];
         queries
             .chunks_exact(self.dim)
             .zip(scores.chunks_exact(self.len()))
             .map(|(q, row)| {
                 let qn: f32 = q.iter().map(|v| v * v).sum();
-                // The shortlist by |q|² + |k|² - 2 q·k in one pass, kept sorted; most keys
-                // fail the first comparison, which is what makes this cheaper than a select.
+                // |q|² + |k|² - 2 q·k for every key (a loop the compiler vectorises), then the
+                // shortlist, kept sorted, from blocks whose minimum beats its worst entry.
+                distances.iter_mut().zip(row.iter().zip(norms)).for_each(|(d, (s, n))| *d = qn + n - 2.0 * s);
                 let mut approx: Vec<(f32, usize)> = Vec::with_capacity(shortlist + 1);
-                for (i, (s, n)) in row.iter().zip(norms).enumerate() {
-                    let d = qn + n - 2.0 * s;
-                    if approx.len() < shortlist || d < approx[shortlist - 1].0 {
-                        let at = approx.partition_point(|a| a.0 <= d);
-                        approx.insert(at, (d, i));
-                        approx.truncate(shortlist);
+                const BLOCK: usize = 32;
+                for (b, block) in distances.chunks(BLOCK).enumerate() {
+                    if approx.len() == shortlist {
+                        let least = block.iter().fold(f32::INFINITY, |m, &d| if d < m { d } else { m });
+                        if !(least < approx[shortlist - 1].0) {
+                            continue;
+                        }
+                    }
+                    for (j, &d) in block.iter().enumerate() {
+                        if approx.len() < shortlist || d < approx[shortlist - 1].0 {
+                            let at = approx.partition_point(|a| a.0 <= d);
+                            approx.insert(at, (d, b * BLOCK + j));
+                            approx.truncate(shortlist);
+                        }
                     }
                 }
                 let mut exact: Vec<(f32, usize)> = approx
@@ -240,6 +255,11 @@ mod tests {
                 assert!((a.0 - b.0).abs() <= 1e-4 * b.0.max(1.0), "{got:?} vs {want:?}");
             }
         }
+        // Fewer keys than K: all of them, nearest first.
+        let few = Matcher::new(vec![0.0, 0.0, 3.0, 0.0, 1.0, 0.0], 2, KnnBackend::Gemm);
+        let got = few.nearest_batch(&[0.0, 0.0, 2.9, 0.0], 5);
+        assert_eq!(got[0].iter().map(|n| n.1).collect::<Vec<_>>(), vec![0, 2, 1]);
+        assert_eq!(got[1].iter().map(|n| n.1).collect::<Vec<_>>(), vec![1, 2, 0]);
     }
 
     #[test]
