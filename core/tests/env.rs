@@ -309,3 +309,35 @@ fn pitch_is_clipped_at_minus_ninety() {
     let o1 = env.step(&[0.0, 0.0, 0.0, 0.0, -0.5, 0.0, 0.0, 0.0, -1.0, 0.5]).unwrap().obs.observation;
     assert_eq!(o0[11], o1[11], "PSM2 already at -90°");
 }
+
+/// A tool driven down onto the object at full speed, jaw opening and closing, never pushes it
+/// through what it rests on, and once the tool rises the object is back on top of its support
+/// (the plain tray's 1.8 mm plate once let the gauze fall through, and a learned policy found
+/// that).
+#[test]
+fn pressing_down_never_pushes_the_object_through_its_support() {
+    for task in [Task::NeedlePick, Task::GauzeRetrieve, Task::PegTransfer] {
+        let mut env = Env::new(task);
+        for seed in 0..40 {
+            let mut obs = env.reset(seed);
+            let rest = obs.observation[9];
+            for t in 0..MAX_STEPS {
+                // Over the object (object minus wrist is obs[10..13]) and straight down, then
+                // for the last 10 steps straight up with the jaw open.
+                let toward = |d: f32| (d / 0.05).clamp(-1.0, 1.0);
+                let a = if t < 40 {
+                    let jaw = if (t / 4) % 2 == 0 { 1.0 } else { -1.0 };
+                    [toward(obs.observation[10]), toward(obs.observation[11]), -1.0, 0.0, jaw]
+                } else {
+                    [0.0, 0.0, 1.0, 0.0, 1.0]
+                };
+                obs = env.step(&a).unwrap().obs;
+                let z = obs.observation[9];
+                // Squeezed under a finger it may sink a little; falling passes 0.1 at once.
+                assert!(z > rest - 0.1, "{task} seed {seed} step {t}: object at z {z}, resting at {rest}");
+            }
+            let z = obs.observation[9];
+            assert!(z > rest - 0.01, "{task} seed {seed}: left at z {z}, resting at {rest}");
+        }
+    }
+}

@@ -27,7 +27,8 @@ use serde::{Deserialize, Serialize};
 pub use scene::{ObjectKind, Scene};
 
 /// Bumped whenever a change to a scene alters its trajectories (demo files record it).
-pub const SCENE_VERSION: u32 = 1;
+/// 2: GauzeRetrieve's tray gained a half-space under its plate (the gauze could fall through).
+pub const SCENE_VERSION: u32 = 2;
 /// Episode length (SurRoL's `max_episode_steps`).
 pub const MAX_STEPS: usize = 50;
 /// Goal size (a 3D position).

@@ -2,9 +2,9 @@
 //! NeedlePick a foam pad on it.
 
 use glam::Vec3;
-use rapier3d::prelude::PhysicsWorld;
+use rapier3d::prelude::{ColliderBuilder, PhysicsWorld, SharedShape};
 
-use super::scene::fixed_box;
+use super::scene::{fixed_box, FRICTION};
 use super::SCALING;
 
 /// Tray centre (x, y) and its base height for the padded and plain trays.
@@ -40,6 +40,13 @@ pub fn build(world: &mut PhysicsWorld, pad: bool) -> f32 {
         fixed_box(world, Vec3::new(cx, cy, pad_centre), Vec3::new(0.101 * s, 0.170 * s, pad_h));
         pad_centre + pad_h / 2.0
     } else {
-        plate_centre + plate_half
+        // Without the pad the 1.8 mm (sim) plate itself carries the object, and a finger
+        // pressing the gauze down pushed it into the plate, where a box inside a box has no
+        // contact, and it fell for ever (a learned policy found this). A half-space at the
+        // plate's top keeps every contact below it pointing up: SurRoL's table under the tray
+        // is level with the plate to within 1.5 mm. The thin plate stays for the view.
+        let top = plate_centre + plate_half;
+        world.colliders.insert(ColliderBuilder::new(SharedShape::halfspace(Vec3::Z)).translation(Vec3::new(cx, cy, top)).friction(FRICTION));
+        top
     }
 }
