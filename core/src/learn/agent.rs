@@ -185,6 +185,9 @@ impl Agent {
         let d = self.task().obs_dim() + GOAL_DIM;
         let o = self.task().obs_dim();
         let k = self.cfg.ssil.k_neighbours.min(matcher.len());
+        if k == 0 {
+            return Err(LearnError::Config("SSIL needs at least one demo state to match".into()));
+        }
         let obs_only = self.cfg.ssil.match_space == MatchSpace::Obs;
         // One search for every batch's queries.
         let t0 = now();
