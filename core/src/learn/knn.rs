@@ -139,7 +139,7 @@ impl Matcher {
                 distances.iter_mut().zip(row.iter().zip(norms)).for_each(|(d, (s, n))| *d = qn + n - 2.0 * s);
                 let mut approx: Vec<(f32, usize)> = Vec::with_capacity(shortlist + 1);
                 const BLOCK: usize = 32;
-                for (b, block) in distances.chunks(BLOCK).enumerate() {
+                for (block_index, block) in distances.chunks(BLOCK).enumerate() {
                     if approx.len() == shortlist {
                         let least = block.iter().fold(f32::INFINITY, |m, &d| if d < m { d } else { m });
                         if !(least < approx[shortlist - 1].0) {
@@ -149,7 +149,7 @@ impl Matcher {
                     for (j, &d) in block.iter().enumerate() {
                         if approx.len() < shortlist || d < approx[shortlist - 1].0 {
                             let at = approx.partition_point(|a| a.0 <= d);
-                            approx.insert(at, (d, b * BLOCK + j));
+                            approx.insert(at, (d, block_index * BLOCK + j));
                             approx.truncate(shortlist);
                         }
                     }

@@ -4,7 +4,6 @@
 use candle_core::{DType, Device, Result, Tensor, Var};
 
 use crate::learn::ops::{affine, BiasAdd, Linear, Map2, Map3};
-
 use crate::seed::Rng32;
 
 /// A multilayer perceptron: Linear-ReLU-...-Linear. Weights are [out, in] as in PyTorch.
