@@ -113,15 +113,14 @@ impl Matcher {
             return queries.chunks_exact(self.dim).map(|q| self.nearest(q, k)).collect();
         };
         let b = queries.len() / self.dim;
+        let exhaustive = || queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
         let scores = candle_core::Tensor::from_slice(queries, (b, self.dim), keys.device()).and_then(|q| q.matmul(&keys.t()?));
-        let Ok(scores) = scores else {
-            return queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
-        };
+        let Ok(scores) = scores else { return exhaustive() };
         // Read the product where it lies rather than copying its b x keys floats out.
         let (storage, layout) = scores.storage_and_layout();
         let (candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)), Some((start, end))) = (&*storage, layout.contiguous_offsets())
         else {
-            return queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
+            return exhaustive();
         };
         let scores = &v[start..end];
         let shortlist = (k + 3).min(self.len());

@@ -120,8 +120,9 @@ impl CustomOp2 for BiasAdd {
         let grad = grad.contiguous()?;
         // d(h + b)/dh is the identity; relu's derivative is 1 where h + b >= 0 (candle's ge).
         let grad_h = if self.relu { h.apply_op3_no_bwd(b, &grad, &ReluMask)? } else { grad };
-        let grad_b = grad_h.apply_op1_no_bwd(&RowSum)?;
-        Ok((Some(grad_h), Some(grad_b)))
+        // A frozen bias (the critic's in the actor loss) needs no gradient, as in `Linear`.
+        let grad_b = b.track_op().then(|| grad_h.apply_op1_no_bwd(&RowSum)).transpose()?;
+        Ok((Some(grad_h), grad_b))
     }
 }
 
