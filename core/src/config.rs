@@ -139,6 +139,43 @@ impl Default for SsilConfig {
     }
 }
 
+/// How the demonstrations enter the replay buffer (`../shared/spec/ac-ssil.md`, "How demos
+/// enter training"). SSIL itself reads the demos through the state-only type whatever this says.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DemoReplay {
+    /// The DEX code's protocol, the paper's, for every method alike: the demo episodes, with
+    /// their recorded actions, are stored in the replay buffer before training. Not state-only.
+    Recorded,
+    /// Strictly state-only: only the agent's own episodes are replayed; no action of a demo
+    /// reaches the learner.
+    None,
+}
+
+impl DemoReplay {
+    pub fn name(self) -> &'static str {
+        match self {
+            DemoReplay::Recorded => "recorded",
+            DemoReplay::None => "none",
+        }
+    }
+}
+
+impl core::fmt::Display for DemoReplay {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What an old config's `replay.demo_transitions` becomes.
+pub const RETIRED_DEMO_TRANSITIONS: &str = "replay.demo_transitions is gone: write replay.demos = \"recorded\" \
+     (what demo_transitions = true did; the default) or replay.demos = \"none\" (what false did)";
+
+/// Refuses the retired key with what to write instead, rather than serde's "unknown field".
+fn retired_demo_transitions<'de, D: serde::Deserializer<'de>>(_: D) -> Result<(), D::Error> {
+    Err(serde::de::Error::custom(RETIRED_DEMO_TRANSITIONS))
+}
+
 /// Replay and hindsight relabelling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -147,15 +184,15 @@ pub struct ReplayConfig {
     pub capacity: usize,
     /// Probability of a HER "future" goal.
     pub her_future_p: f32,
-    /// Ablation, off by default and *not state-only*: also store the demos, with their
-    /// actions, in the online replay buffer at the start, as the DEX code does for every
-    /// algorithm (surrol-dex-reference.md §2.5, §8.1). SSIL itself still never reads an action.
-    pub demo_transitions: bool,
+    /// How the demos enter the replay buffer; `recorded` (the paper's protocol) by default.
+    pub demos: DemoReplay,
+    #[serde(rename = "demo_transitions", skip_serializing, deserialize_with = "retired_demo_transitions")]
+    retired: (),
 }
 
 impl Default for ReplayConfig {
     fn default() -> Self {
-        ReplayConfig { capacity: 100_000, her_future_p: 0.8, demo_transitions: false }
+        ReplayConfig { capacity: 100_000, her_future_p: 0.8, demos: DemoReplay::Recorded, retired: () }
     }
 }
 

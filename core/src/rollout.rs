@@ -3,7 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::{expert::Expert, Env, Task, MAX_STEPS};
+use crate::env::{expert::Expert, Env, GoalObs, Task, MAX_STEPS};
+use crate::learn::policy::Policy;
 use crate::seed::{stream, Stream};
 
 /// Which actions drive a digest rollout.
@@ -13,6 +14,29 @@ pub enum DigestPolicy {
     Expert,
     /// Uniform actions from the `Actions` stream of the episode seed.
     Random,
+}
+
+/// What drives an evaluation episode: an exported policy, the scripted expert, or uniform
+/// random actions (from the `Actions` stream of the episode's seed, as digests draw them).
+#[derive(Clone, Copy)]
+pub enum Driver<'a> {
+    Policy(&'a Policy),
+    Expert,
+    Random,
+}
+
+impl Driver<'_> {
+    /// The action source for the episode `env` was just reset to with `episode_seed`.
+    pub fn for_episode(&self, env: &Env, episode_seed: u64) -> impl FnMut(&GoalObs) -> Vec<f32> + '_ {
+        let mut expert = Expert::new(env).expect("env was just reset");
+        let mut noise = stream(episode_seed, Stream::Actions);
+        let act_dim = env.task().act_dim();
+        move |obs: &GoalObs| match self {
+            Driver::Policy(p) => p.act(&obs.observation, &obs.desired_goal),
+            Driver::Expert => expert.act(obs),
+            Driver::Random => (0..act_dim).map(|_| noise.uniform(-1.0, 1.0)).collect(),
+        }
+    }
 }
 
 /// One episode, summarised: an FNV-1a hash over the bit patterns of every observation, goal
@@ -46,8 +70,11 @@ impl Fnv {
 pub fn digest(task: Task, seed: u64, policy: DigestPolicy) -> RolloutDigest {
     let mut env = Env::new(task);
     let mut obs = env.reset(seed);
-    let mut expert = Expert::new(&env).expect("env was just reset");
-    let mut noise = stream(seed, Stream::Actions);
+    let driver = match policy {
+        DigestPolicy::Expert => Driver::Expert,
+        DigestPolicy::Random => Driver::Random,
+    };
+    let mut act = driver.for_episode(&env, seed);
     let mut fnv = Fnv(0xcbf2_9ce4_8422_2325);
     let first_observation = obs.observation.clone();
     let mut success = false;
@@ -55,10 +82,7 @@ pub fn digest(task: Task, seed: u64, policy: DigestPolicy) -> RolloutDigest {
         fnv.eat(&obs.observation);
         fnv.eat(&obs.achieved_goal);
         fnv.eat(&obs.desired_goal);
-        let action: Vec<f32> = match policy {
-            DigestPolicy::Expert => expert.act(&obs),
-            DigestPolicy::Random => (0..task.act_dim()).map(|_| noise.uniform(-1.0, 1.0)).collect(),
-        };
+        let action = act(&obs);
         let step = env.step(&action).expect("well-formed action");
         fnv.eat(&[step.reward]);
         success = step.success;

@@ -176,13 +176,13 @@ fn same_seed_same_updates() {
     assert_eq!(run(), run());
 }
 
-/// The `replay.demo_transitions` ablation stores each demo episode with its actions, and moves
+/// `replay.demos = "recorded"` stores each demo episode with its actions, and moves
 /// the normalisers of a method that has not seen the demo states; a state-only file is refused.
 #[test]
 fn demo_transitions_enter_the_replay_with_their_actions() {
     let set = collect(Task::NeedlePick, 3, 2, true, &mut |_, _| {}).unwrap();
     let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
-    cfg.replay.demo_transitions = true;
+    cfg.replay.demos = acssil_core::config::DemoReplay::Recorded;
     let mut t = acssil_core::learn::agent::Trainer::new(&cfg, None).unwrap();
     let before = t.agent.obs_norm.stats_f32();
     t.store_demo_transitions(&set).unwrap();

@@ -1,16 +1,19 @@
-//! `acssil eval`: run an exported policy deterministically; optional per-step trace.
+//! `acssil eval`: run an exported policy, the scripted expert or random actions
+//! deterministically; optional per-step trace.
 
 use std::io::Write;
 use std::path::PathBuf;
 
 use acssil_core::env::Task;
 use acssil_core::learn::agent::evaluate_with;
+use acssil_core::rollout::Driver;
 use anyhow::Context;
 use clap::Args;
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// policy.safetensors from a run folder or assets/policies.
+    /// policy.safetensors from a run folder or assets/policies, or `expert` (the scripted
+    /// expert) or `random` (uniform actions from each episode seed's Actions stream).
     #[arg(long)]
     policy: PathBuf,
     #[arg(long)]
@@ -31,14 +34,25 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {
         anyhow::bail!("--episodes must be at least 1");
     }
-    let bytes = std::fs::read(&args.policy).with_context(|| format!("reading {}", args.policy.display()))?;
-    let policy = acssil_core::io::policy::from_bytes(&bytes, args.task).with_context(|| format!("policy {}", args.policy.display()))?;
+    // A file named `expert` or `random` is still reachable as `./expert`.
+    let loaded = match args.policy.to_str() {
+        Some("expert" | "random") => None,
+        _ => {
+            let bytes = std::fs::read(&args.policy).with_context(|| format!("reading {}", args.policy.display()))?;
+            Some(acssil_core::io::policy::from_bytes(&bytes, args.task).with_context(|| format!("policy {}", args.policy.display()))?)
+        }
+    };
+    let driver = match (&loaded, args.policy.to_str()) {
+        (Some(p), _) => Driver::Policy(p),
+        (None, Some("expert")) => Driver::Expert,
+        (None, _) => Driver::Random,
+    };
     let mut trace = match &args.trace {
         Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?)),
         None => None,
     };
     let mut write_error = None;
-    let (sr, ret) = evaluate_with(&policy, args.episodes, args.seed, &mut |s| {
+    let (sr, ret) = evaluate_with(args.task, driver, args.episodes, args.seed, &mut |s| {
         let Some(w) = trace.as_mut() else { return };
         let line = serde_json::json!({
             "episode": s.episode, "t": s.t, "observation": s.observation, "desired_goal": s.desired_goal,

@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use acssil_core::config::{Config, Method};
+use acssil_core::config::{Config, DemoReplay, Method, RETIRED_DEMO_TRANSITIONS};
 use acssil_core::demos::{DemoSet, StateDemos};
 use acssil_core::env::Task;
 use acssil_core::learn::agent::{evaluate, EpisodeOutcome, Trainer, UpdateStats};
@@ -52,7 +52,7 @@ pub fn load_demos(task: Task, path: Option<&Path>) -> anyhow::Result<StateDemos>
     acssil_core::io::demos::load_state_demos(&bytes, task).with_context(|| format!("demos {}", path.display()))
 }
 
-/// The demos with their actions, for the `replay.demo_transitions` ablation only.
+/// The demos with their actions, for `replay.demos = "recorded"` only.
 fn load_demos_with_actions(task: Task, path: Option<&Path>) -> anyhow::Result<DemoSet> {
     let (path, bytes) = read_demo_file(task, path)?;
     acssil_core::io::demos::load_demo_set(&bytes, task).with_context(|| format!("demos {}", path.display()))
@@ -77,6 +77,9 @@ fn read_demo_file(task: Task, path: Option<&Path>) -> anyhow::Result<(PathBuf, V
 /// Applies `key=value` to the config through its TOML form, so unknown keys are refused.
 pub fn apply_set(cfg: &Config, assignment: &str) -> anyhow::Result<Config> {
     let (key, value) = assignment.split_once('=').with_context(|| format!("--set {assignment:?}: expected KEY=VALUE"))?;
+    if key.trim() == "replay.demo_transitions" {
+        bail!("--set {key}: {RETIRED_DEMO_TRANSITIONS}");
+    }
     let mut root = toml::Value::try_from(cfg)?;
     let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
         .ok()
@@ -211,10 +214,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             if dir.join("checkpoint.safetensors").exists() || dir.join("metrics.csv").exists() {
                 bail!("{} already holds a run; continue it with --resume {0}, or pick another --out", dir.display());
             }
-            // One read of the demo file: with the ablation it carries the actions too, and the
+            // One read of the demo file: under `recorded` it carries the actions too, and the
             // SSIL methods get its state-only view.
-            let with_actions =
-                cfg.replay.demo_transitions.then(|| load_demos_with_actions(cfg.task, args.demos.as_deref())).transpose()?;
+            let with_actions = (cfg.replay.demos == DemoReplay::Recorded)
+                .then(|| load_demos_with_actions(cfg.task, args.demos.as_deref()))
+                .transpose()?;
             let demos = match (&with_actions, cfg.method.uses_demos()) {
                 (_, false) => None,
                 (Some(set), true) => Some(set.clone().into_state_only()),
@@ -229,6 +233,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 "command": std::env::args().collect::<Vec<_>>(),
                 "git_revision": git_revision(),
                 "demos": args.demos.as_ref().map(|p| p.display().to_string()),
+                "replay_demos": cfg.replay.demos.name(),
             });
             crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
             crate::write_atomically(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
@@ -237,6 +242,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         }
     };
     let cfg = trainer.cfg().clone();
+    eprintln!(
+        "acssil train: {} {} seed {}, replay.demos = {}, {} steps, run folder {}",
+        cfg.task,
+        cfg.method,
+        cfg.seed,
+        cfg.replay.demos,
+        cfg.train.steps,
+        dir.display()
+    );
     let mut metrics = std::fs::OpenOptions::new().append(true).open(dir.join("metrics.csv"))?;
     let start = Instant::now();
     let clock = move || start.elapsed().as_secs_f64();

@@ -40,6 +40,21 @@ struct ArmGoal {
 #[derive(Clone, Debug)]
 struct Waypoint(Vec<ArmGoal>);
 
+/// How NeedleRegrasp's expert hands the needle over: PSM2 closes on the wire `lead_steps`
+/// env steps before PSM1 opens (0: in the same step), and then either PSM1 first backs off
+/// along its shaft until its jaws clear the wire (`back_off`), or both arms move apart at once
+/// as SurRoL's expert does (reference §2.2, step 5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HandOver {
+    pub lead_steps: usize,
+    pub back_off: bool,
+}
+
+impl HandOver {
+    /// SurRoL's expert: PSM2 closes one step before PSM1 opens, then both move apart.
+    pub const SURROL: HandOver = HandOver { lead_steps: 1, back_off: false };
+}
+
 /// A scripted expert for one episode; build it right after `Env::reset`.
 #[derive(Clone, Debug)]
 pub struct Expert {
@@ -54,6 +69,11 @@ pub struct Expert {
 impl Expert {
     /// The expert for the env's current episode. Returns None before the first reset.
     pub fn new(env: &Env) -> Option<Expert> {
+        Self::with_hand_over(env, HandOver::SURROL)
+    }
+
+    /// The expert with a chosen NeedleRegrasp hand-over (the other tasks ignore it).
+    pub fn with_hand_over(env: &Env, hand_over: HandOver) -> Option<Expert> {
         let scene = env.scene()?;
         let task = env.task();
         let o = |i: usize| scene.link_pose(&scene.waypoint_links[i]);
@@ -121,22 +141,30 @@ impl Expert {
                 let (c, op) = (-0.8, 0.8);
                 let a = |pos: Vec3, jaw: f32| wp(pos, pitch, jaw);
                 let h = d / 2.0;
-                let w = vec![
+                let psm1_at = at(o1.x, h);
+                let psm2_at = at(o1.x + 0.002 * s, -h);
+                let mut w = vec![
                     // Both to the middle, the needle straddling y = 0.
                     vec![a(at(o1.x + 0.002 * s, h), c), a(at(o1.x - 0.002 * s, -h), op)],
                     // PSM2 slides its open jaws over the wire.
-                    vec![a(at(o1.x, h), c), a(at(o1.x + 0.002 * s, -h), op)],
-                    // PSM2 closes, then PSM1 lets go.
-                    vec![a(at(o1.x, h), c), a(at(o1.x + 0.002 * s, -h), c)],
-                    vec![a(at(o1.x, h), op), a(at(o1.x + 0.002 * s, -h), c)],
+                    vec![a(psm1_at, c), a(psm2_at, op)],
+                ];
+                // PSM2 closes (each waypoint here lasts one step), then PSM1 lets go.
+                w.extend((0..hand_over.lead_steps).map(|_| vec![a(psm1_at, c), a(psm2_at, c)]));
+                w.push(vec![a(psm1_at, op), a(psm2_at, c)]);
+                let place = ArmGoal { target: Target::AchievedToGoal, angle: pitch, jaw: c };
+                if hand_over.back_off {
                     // PSM1 backs off along its shaft until its jaws clear the wire, then
                     // PSM2 places link 4 on the goal.
-                    vec![a(at(o1.x - 0.006 * s, h), op), a(at(o1.x + 0.002 * s, -h), c)],
-                    vec![
-                        a(at(o1.x - 0.006 * s, h), op),
-                        ArmGoal { target: Target::AchievedToGoal, angle: pitch, jaw: c },
-                    ],
-                ];
+                    let away = at(o1.x - 0.006 * s, h);
+                    w.push(vec![a(away, op), a(psm2_at, c)]);
+                    w.push(vec![a(away, op), place]);
+                } else {
+                    // SurRoL's: both move apart at once, then PSM2 places link 4 on the goal.
+                    let away = at(o1.x - 0.005 * s, h + 0.01 * s);
+                    w.push(vec![a(away, op), a(at(o1.x + 0.005 * s, -h), c)]);
+                    w.push(vec![a(away, op), place]);
+                }
                 (w, 0.5, 1e-4 * s, f32::INFINITY, vec![0.0, 0.0, 0.0, 0.0, op, 0.0, 0.0, 0.0, 0.0, c])
             }
         };

@@ -24,11 +24,13 @@ use core::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-pub use scene::{ObjectKind, Scene};
+pub use scene::{ObjectKind, Scene, TABLE_TOP};
 
 /// Bumped whenever a change to a scene alters its trajectories (demo files record it).
 /// 2: GauzeRetrieve's tray gained a half-space under its plate (the gauze could fall through).
-pub const SCENE_VERSION: u32 = 2;
+/// 3: SurRoL's table under every task (objects fell for ever); in a hand-over the closed arm
+/// takes the weld in the step the holder opens.
+pub const SCENE_VERSION: u32 = 3;
 /// Episode length (SurRoL's `max_episode_steps`).
 pub const MAX_STEPS: usize = 50;
 /// Goal size (a 3D position).

@@ -16,6 +16,11 @@ pub const STEP_SECONDS: f32 = 0.2;
 pub const SETTLE_SUBSTEPS: usize = 4;
 /// Lateral friction of objects and fingers (SurRoL's URDFs).
 pub const FRICTION: f32 = 1.0;
+/// Top of SurRoL's table (`table.urdf` at (0.5, 0, 0.001) x 5), under every task: the padded
+/// tray's origin and the peg board's bottom sit on it.
+pub const TABLE_TOP: f32 = 0.6751 * super::SCALING;
+/// SurRoL's table top is 1.5 x 1 m real at (0.5, 0) x 5; ours is as wide, and thick.
+pub const TABLE_HALF_SIZE: Vec3 = Vec3::new(3.75, 2.5, 0.5);
 
 /// The object an episode is about.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -47,12 +52,21 @@ pub struct Scene {
 }
 
 /// A world in SurRoL's frame: z up, gravity -9.81 (unscaled, as SurRoL has it), tolerances
-/// sized for objects a few hundredths of a unit across.
+/// sized for objects a few hundredths of a unit across, and SurRoL's table under everything:
+/// a dropped object lands on it instead of falling for ever (which took its readings to z
+/// of about -490 and wrecked the learners' normalisers). The table is a thick box, not a
+/// half-space: rapier's CCD stops a falling needle at a box, while it sank up to 8 cm into a
+/// half-space before being pushed out.
 pub fn new_world() -> PhysicsWorld {
     let mut world = PhysicsWorld::new();
     world.gravity = Vec3::new(0.0, 0.0, -9.81);
     world.integration_parameters.dt = STEP_SECONDS / SUBSTEPS as f32;
     world.integration_parameters.length_unit = 0.1;
+    world.colliders.insert(
+        ColliderBuilder::cuboid(TABLE_HALF_SIZE.x, TABLE_HALF_SIZE.y, TABLE_HALF_SIZE.z)
+            .translation(Vec3::new(2.5, 0.0, TABLE_TOP - TABLE_HALF_SIZE.z))
+            .friction(FRICTION),
+    );
     world
 }
 
@@ -132,8 +146,16 @@ impl Scene {
         }
     }
 
-    /// One env step: per arm (in order) release on an open command, then the motion over
-    /// the sub-steps with the grasp test after each.
+    /// One env step: per arm (in order) release on an open command, then the grasp test on
+    /// the contacts of the previous step, then the motion over the sub-steps with the grasp
+    /// test after each.
+    ///
+    /// The test before the motion is SurRoL's `_activate`, which runs in `_set_action` before
+    /// the physics step: in a hand-over the arm that closed on the needle in an earlier step
+    /// takes the slot in the very step the holder opens. SurRoL's closed jaws then grip the
+    /// needle by friction until the weld forms after the step; our kinematic fingers squeeze
+    /// nothing, so without this the needle fell free for a sub-step (about 0.025 units, four
+    /// wire radii) and was welded wherever it had fallen to.
     pub fn apply_action(&mut self, action: &[f32]) {
         for (i, a) in action.chunks_exact(5).enumerate() {
             self.arms[i].command(a);
@@ -141,6 +163,7 @@ impl Scene {
                 self.release(i);
             }
         }
+        self.grasp();
         self.run_substeps(SUBSTEPS, true);
     }
 

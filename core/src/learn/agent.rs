@@ -12,6 +12,7 @@ use crate::learn::mlp::{Adam, Mlp};
 use crate::learn::norm::Normalizer;
 use crate::learn::policy::{Dense, Policy, PolicyInfo};
 use crate::learn::replay::{Episode, Replay};
+use crate::rollout::Driver;
 use crate::seed::{stream, Rng32, Stream};
 
 #[derive(Debug, thiserror::Error)]
@@ -26,7 +27,7 @@ pub enum LearnError {
     DemoTask { expected: Task, found: Task },
     #[error("invalid config: {0}")]
     Config(String),
-    #[error("replay.demo_transitions needs a demo file with actions; this one is state-only")]
+    #[error("replay.demos = \"recorded\" needs a demo file with actions; this one is state-only (use replay.demos = \"none\")")]
     DemoActionsMissing,
 }
 
@@ -434,7 +435,7 @@ impl Trainer {
         &self.agent.cfg
     }
 
-    /// The `replay.demo_transitions` ablation: stores every demo episode, actions included, in
+    /// `replay.demos = "recorded"`: stores every demo episode, actions included, in
     /// the replay buffer before training, as DEX's `init_buffer` does. A method without SSIL
     /// has not seen the demo states yet, so they enter its normalisers here, once.
     pub fn store_demo_transitions(&mut self, set: &DemoSet) -> Result<()> {
@@ -529,23 +530,26 @@ pub struct EvalStep<'a> {
     pub success: bool,
 }
 
-/// Runs `episodes` deterministic episodes of `policy` with seeds from the `Eval` stream of
-/// `seed` (the same episodes at every evaluation), calling `on_step` after each step.
-/// Returns (success rate at the final step, mean return), or the env's refusal of an action
-/// (a policy whose finite weights still overflow to NaN).
+/// Runs `episodes` deterministic episodes of `task` driven by `driver` with seeds from the
+/// `Eval` stream of `seed` (the same episodes at every evaluation), calling `on_step` after
+/// each step. Returns (success rate at the final step, mean return), or the env's refusal of
+/// an action (a policy whose finite weights still overflow to NaN).
 pub fn evaluate_with(
-    policy: &Policy,
+    task: Task,
+    driver: Driver<'_>,
     episodes: usize,
     seed: u64,
     on_step: &mut dyn FnMut(EvalStep<'_>),
 ) -> core::result::Result<(f64, f64), crate::env::EnvError> {
-    let mut env = Env::new(policy.task);
+    let mut env = Env::new(task);
     let (mut wins, mut total) = (0usize, 0.0f64);
     for episode in 0..episodes {
-        let mut obs = env.reset(eval_episode_seed(seed, episode));
+        let episode_seed = eval_episode_seed(seed, episode);
+        let mut obs = env.reset(episode_seed);
+        let mut act = driver.for_episode(&env, episode_seed);
         let mut success = false;
         for t in 0..MAX_STEPS {
-            let action = policy.act(&obs.observation, &obs.desired_goal);
+            let action = act(&obs);
             let step = env.step(&action)?;
             on_step(EvalStep {
                 episode,
@@ -578,5 +582,5 @@ pub fn eval_episode_seed(seed: u64, episode: usize) -> u64 {
 
 /// `evaluate_with` without a trace.
 pub fn evaluate(policy: &Policy, episodes: usize, seed: u64) -> core::result::Result<(f64, f64), crate::env::EnvError> {
-    evaluate_with(policy, episodes, seed, &mut |_| {})
+    evaluate_with(policy.task, Driver::Policy(policy), episodes, seed, &mut |_| {})
 }
