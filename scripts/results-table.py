@@ -1,10 +1,16 @@
 #!/usr/bin/env python3
-"""Prints a markdown table of eval success (every 10K steps) for run folders.
+"""Prints markdown tables of eval success (every 10K steps) for run folders.
 
-usage: python3 scripts/results-table.py results/needle-pick/*/s* ...
+usage: python3 scripts/results-table.py [--summary] results/needle-pick/*/s* ...
+
+--summary: one row per run group (the folder above s<seed>) with each seed's final eval
+success, their mean and (population) standard deviation, and the replay.demos setting read
+from each run's config.toml; a group whose runs disagree on the setting is refused.
 """
 import csv
+import statistics
 import sys
+import tomllib
 from pathlib import Path
 
 
@@ -14,7 +20,12 @@ def curve(run):
     return {int(r["step"]): float(r["eval/success_rate"]) for r in rows}
 
 
-def main(runs):
+def setting(run):
+    with open(Path(run) / "config.toml", "rb") as f:
+        return tomllib.load(f)["replay"]["demos"]
+
+
+def curves_table(runs):
     curves = {run: curve(run) for run in runs}
     steps = sorted({s for c in curves.values() for s in c})
     print("| run | " + " | ".join(f"{s // 1000}K" for s in steps) + " |")
@@ -24,5 +35,32 @@ def main(runs):
         print(f"| {name} | " + " | ".join(f"{c[s]:.2f}" if s in c else "" for s in steps) + " |")
 
 
+def summary_table(runs):
+    groups = {}
+    for run in runs:
+        groups.setdefault(str(Path(run).parent), []).append(run)
+    print("| runs | replay.demos | steps | final eval success per seed | mean | std |")
+    print("|---|---|---|---|---|---|")
+    for group, members in groups.items():
+        settings = {setting(r) for r in members}
+        if len(settings) != 1:
+            sys.exit(f"{group}: runs of different replay.demos settings {sorted(settings)} are never pooled")
+        finals, steps = [], set()
+        for r in sorted(members):
+            c = curve(r)
+            last = max(c)
+            steps.add(last)
+            finals.append((Path(r).name, c[last]))
+        values = [v for _, v in finals]
+        per_seed = ", ".join(f"{name} {v:.2f}" for name, v in finals)
+        step = "/".join(f"{s // 1000}K" for s in sorted(steps))
+        name = "/".join(Path(group).parts[-2:])
+        print(f"| {name} | {settings.pop()} | {step} | {per_seed} | {statistics.mean(values):.2f} | {statistics.pstdev(values):.2f} |")
+
+
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    args = sys.argv[1:]
+    if args and args[0] == "--summary":
+        summary_table(args[1:])
+    else:
+        curves_table(args)

@@ -21,6 +21,9 @@ pub enum DigestPolicy {
 #[derive(Clone, Copy)]
 pub enum Driver<'a> {
     Policy(&'a Policy),
+    /// The policy with training's exploration noise, clip(π(s) + σ N(0, I), -1, 1), drawn
+    /// from the `Noise` stream of the episode's seed: how a policy fares while it explores.
+    NoisyPolicy(&'a Policy, f32),
     Expert,
     Random,
 }
@@ -30,9 +33,15 @@ impl Driver<'_> {
     pub fn for_episode(&self, env: &Env, episode_seed: u64) -> impl FnMut(&GoalObs) -> Vec<f32> + '_ {
         let mut expert = Expert::new(env).expect("env was just reset");
         let mut noise = stream(episode_seed, Stream::Actions);
+        let mut exploration = stream(episode_seed, Stream::Noise);
         let act_dim = env.task().act_dim();
         move |obs: &GoalObs| match self {
             Driver::Policy(p) => p.act(&obs.observation, &obs.desired_goal),
+            Driver::NoisyPolicy(p, sigma) => p
+                .act(&obs.observation, &obs.desired_goal)
+                .into_iter()
+                .map(|a| (a + sigma * exploration.normal()).clamp(-1.0, 1.0))
+                .collect(),
             Driver::Expert => expert.act(obs),
             Driver::Random => (0..act_dim).map(|_| noise.uniform(-1.0, 1.0)).collect(),
         }

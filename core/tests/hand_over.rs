@@ -61,6 +61,7 @@ fn psm2_closed_before_psm1_opens_takes_the_needle() {
 fn psm2_closing_as_psm1_opens_catches_the_needle_only_sometimes() {
     for back_off in [true, false] {
         let o = hand_over_outcomes(HandOver { lead_steps: 0, back_off }, 1000..1040);
+        println!("lead 0, back_off {back_off}: {} of 40 caught, {} succeed", o.held_by_psm2, o.success);
         assert!(o.held_by_psm2 < 30, "back_off {back_off}: {} of 40 caught", o.held_by_psm2);
         assert!(o.success <= o.held_by_psm2);
     }

@@ -38,5 +38,12 @@ fn shipped_policies_match_their_manifest() {
         let bytes = std::fs::read(format!("{dir}/{}", entry["file"].as_str().unwrap())).unwrap();
         let policy = acssil_core::io::policy::from_bytes(&bytes, task).unwrap();
         assert_eq!(policy.info.method, entry["method"].as_str().unwrap(), "{task}");
+        // The success the manifest (and the results table) states on episodes training never
+        // evaluated is what this build measures.
+        let unseen = &entry["unseen_eval"];
+        let (episodes, seed) = (unseen["episodes"].as_u64().unwrap() as usize, unseen["seed"].as_u64().unwrap());
+        assert_ne!(seed, policy.info.seed, "{task}: the unseen seed must differ from the run's");
+        let (rate, _) = acssil_core::learn::agent::evaluate(&policy, episodes, seed).unwrap();
+        assert_eq!(rate, unseen["success_rate"].as_f64().unwrap(), "{task}: `acssil eval --policy assets/policies/{task}.safetensors --task {task} --episodes {episodes} --seed {seed}`");
     }
 }

@@ -28,6 +28,10 @@ pub struct EvalArgs {
     trace: Option<PathBuf>,
     #[arg(long)]
     json: bool,
+    /// Add training's exploration noise N(0, σ²) to a policy file's actions (clipped), from
+    /// each episode seed's Noise stream.
+    #[arg(long, default_value_t = 0.0)]
+    noise: f32,
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
@@ -42,7 +46,14 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             Some(acssil_core::io::policy::from_bytes(&bytes, args.task).with_context(|| format!("policy {}", args.policy.display()))?)
         }
     };
+    if !(args.noise.is_finite() && args.noise >= 0.0) {
+        anyhow::bail!("--noise must be a finite number >= 0, not {}", args.noise);
+    }
+    if args.noise > 0.0 && loaded.is_none() {
+        anyhow::bail!("--noise applies to a policy file, not to {}", args.policy.display());
+    }
     let driver = match (&loaded, args.policy.to_str()) {
+        (Some(p), _) if args.noise > 0.0 => Driver::NoisyPolicy(p, args.noise),
         (Some(p), _) => Driver::Policy(p),
         (None, Some("expert")) => Driver::Expert,
         (None, _) => Driver::Random,

@@ -290,6 +290,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         let at_end = trainer.done();
         if step % cfg.train.eval_every == 0 || (at_end && step % cfg.train.eval_every != 0) {
             let policy = trainer.agent.policy(step)?;
+            // Every evaluated policy is kept, so that a curve's swings can be re-measured on
+            // more episodes afterwards (`acssil eval --policy DIR/policies/step-N.safetensors`).
+            crate::write_atomically(
+                &dir.join(format!("policies/step-{step}.safetensors")),
+                &acssil_core::io::policy::to_bytes(&policy)?,
+            )?;
             let (sr, ret) = evaluate(&policy, cfg.train.eval_episodes, cfg.seed)?;
             writeln!(metrics, "{step},{},eval,,{sr},{ret},,,,,,,", trainer.episodes)?;
             rows += 1;

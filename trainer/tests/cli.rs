@@ -89,3 +89,46 @@ fn eval_trace_of_the_shipped_policy_equals_the_browser_fixture() {
         "tests/fixtures/trace-needle-pick-s1.jsonl is stale: regenerate it with the command in web/tests/browser.rs"
     );
 }
+
+/// `--policy expert` and `--policy random` evaluate the scripted expert and uniform random
+/// actions on the same episodes as a policy file would get.
+#[test]
+fn eval_runs_the_expert_and_random_actions() {
+    let eval = |policy: &str, trace: &std::path::Path| {
+        let out = acssil(&["eval", "--policy", policy, "--task", "peg-transfer", "--episodes", "3", "--seed", "2", "--trace", trace.to_str().unwrap(), "--json"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+        let lines = std::fs::read_to_string(trace).unwrap();
+        assert_eq!(lines.lines().count(), 150);
+        (v["success_rate"].as_f64().unwrap(), lines)
+    };
+    let (expert, expert_trace) = eval("expert", &tmp("expert.jsonl"));
+    assert_eq!(expert, 1.0);
+    let (random, random_trace) = eval("random", &tmp("random.jsonl"));
+    assert_eq!(random, 0.0);
+    // The same episodes: the first observation of each agrees.
+    let first = |t: &str| serde_json::from_str::<serde_json::Value>(t.lines().next().unwrap()).unwrap()["observation"].clone();
+    assert_eq!(first(&expert_trace), first(&random_trace));
+    assert_eq!(eval("random", &tmp("random2.jsonl")).1, random_trace, "random actions are seeded");
+    let out = acssil(&["eval", "--policy", "expert", "--task", "peg-transfer", "--noise", "0.1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--noise applies to a policy file"));
+}
+
+/// `--noise` explores as training does: seeded, and not the deterministic rollout.
+#[test]
+fn eval_noise_is_seeded_exploration() {
+    let root = format!("{}/..", env!("CARGO_MANIFEST_DIR"));
+    let policy = format!("{root}/assets/policies/needle-pick.safetensors");
+    let trace = |noise: &str, name: &str| {
+        let path = tmp(name);
+        let out = acssil(&["eval", "--policy", &policy, "--task", "needle-pick", "--episodes", "1", "--seed", "1", "--noise", noise, "--trace", path.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        std::fs::read_to_string(path).unwrap()
+    };
+    let noisy = trace("0.1", "noisy.jsonl");
+    assert_eq!(noisy, trace("0.1", "noisy2.jsonl"));
+    assert_ne!(noisy, trace("0", "plain.jsonl"));
+    let out = acssil(&["eval", "--policy", &policy, "--task", "needle-pick", "--noise", "-1"]);
+    assert_eq!(out.status.code(), Some(2));
+}

@@ -52,11 +52,16 @@ fn same_seed_same_metrics_and_exact_resume() {
     let ma = metrics_without_clock(&a);
     assert_eq!(ma, metrics_without_clock(&b), "same seed, same metrics");
     assert!(ma.len() > 6 && ma.iter().any(|l| l.contains(",eval,")));
-    for f in ["config.toml", "run.json", "checkpoint.safetensors", "policy.safetensors"] {
+    for f in ["config.toml", "run.json", "checkpoint.safetensors", "policy.safetensors", "policies/step-200.safetensors", "policies/step-600.safetensors"] {
         assert!(a.join(f).exists(), "{f}");
     }
     let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("run.json")).unwrap()).unwrap();
     assert!(run["git_revision"].is_string() && run["command"].is_array());
+    // The demo setting is named in run.json, config.toml and the trainer's first line.
+    assert_eq!(run["replay_demos"], "recorded");
+    assert!(std::fs::read_to_string(a.join("config.toml")).unwrap().contains("demos = \"recorded\""));
+    let first = String::from_utf8_lossy(&o.stderr).lines().next().unwrap_or_default().to_string();
+    assert!(first.contains("replay.demos = recorded"), "{first}");
 
     // Stopped at a checkpoint (400 steps), then resumed to 600: the same run.
     let c = fresh_dir("c");
@@ -103,6 +108,12 @@ fn bad_input_is_refused_with_exit_2() {
     expect_2(&["train", "--set", "ssil.k_nieghbours=3", "--out", d.to_str().unwrap()], "unknown config key 'k_nieghbours'");
     expect_2(&["train", "--set", "nope.x=1", "--out", d.to_str().unwrap()], "unknown config section 'nope'");
     expect_2(&["train", "--set", "ddpg.gamma=fast", "--out", d.to_str().unwrap()], "ddpg.gamma=fast");
+    expect_2(&["train", "--set", "replay.demos=\"all\"", "--out", d.to_str().unwrap()], "replay.demos");
+    // The retired boolean says what to write instead, from --set and from a config file.
+    expect_2(&["train", "--set", "replay.demo_transitions=true", "--out", d.to_str().unwrap()], "write replay.demos = \"recorded\"");
+    let old = d.with_extension("toml");
+    std::fs::write(&old, "[replay]\ndemo_transitions = true\n").unwrap();
+    expect_2(&["train", "--config", old.to_str().unwrap(), "--out", d.to_str().unwrap()], "write replay.demos = \"recorded\"");
     let gauze = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/demos/gauze-retrieve.safetensors");
     expect_2(&["train", "--demos", gauze, "--out", d.to_str().unwrap()], "expected needle-pick");
 
