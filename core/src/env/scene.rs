@@ -154,8 +154,8 @@ impl Scene {
     /// the physics step: in a hand-over the arm that closed on the needle in an earlier step
     /// takes the slot in the very step the holder opens. SurRoL's closed jaws then grip the
     /// needle by friction until the weld forms after the step; our kinematic fingers squeeze
-    /// nothing, so without this the needle fell free for a sub-step (about 0.025 units, four
-    /// wire radii) and was welded wherever it had fallen to.
+    /// nothing, so without this the needle was held by nothing for the first sub-step and was
+    /// welded where it had sagged to (0.4 mm; 0.03 mm with it, `core/tests/hand_over.rs`).
     pub fn apply_action(&mut self, action: &[f32]) {
         for (i, a) in action.chunks_exact(5).enumerate() {
             self.arms[i].command(a);
