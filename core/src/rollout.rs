@@ -31,18 +31,16 @@ pub enum Driver<'a> {
 impl Driver<'_> {
     /// The action source for the episode `env` was just reset to with `episode_seed`.
     pub fn for_episode(&self, env: &Env, episode_seed: u64) -> impl FnMut(&GoalObs) -> Vec<f32> + '_ {
-        let mut expert = Expert::new(env).expect("env was just reset");
+        // Only the expert driver needs the expert's waypoints: a trained policy's evaluation
+        // (every 10K steps in training) does not build them.
+        let mut expert = matches!(self, Driver::Expert).then(|| Expert::new(env).expect("env was just reset"));
         let mut noise = stream(episode_seed, Stream::Actions);
         let mut exploration = stream(episode_seed, Stream::Noise);
         let act_dim = env.task().act_dim();
         move |obs: &GoalObs| match self {
             Driver::Policy(p) => p.act(&obs.observation, &obs.desired_goal),
-            Driver::NoisyPolicy(p, sigma) => p
-                .act(&obs.observation, &obs.desired_goal)
-                .into_iter()
-                .map(|a| (a + sigma * exploration.normal()).clamp(-1.0, 1.0))
-                .collect(),
-            Driver::Expert => expert.act(obs),
+            Driver::NoisyPolicy(p, sigma) => p.explore(&obs.observation, &obs.desired_goal, *sigma, &mut exploration),
+            Driver::Expert => expert.as_mut().expect("built above for the expert driver").act(obs),
             Driver::Random => (0..act_dim).map(|_| noise.uniform(-1.0, 1.0)).collect(),
         }
     }

@@ -475,11 +475,7 @@ impl Trainer {
             let action: Vec<f32> = if seed_phase {
                 (0..task.act_dim()).map(|_| self.streams.actions.uniform(-1.0, 1.0)).collect()
             } else {
-                policy
-                    .act(&obs.observation, &obs.desired_goal)
-                    .into_iter()
-                    .map(|a| (a + sigma * self.streams.noise.normal()).clamp(-1.0, 1.0))
-                    .collect()
+                policy.explore(&obs.observation, &obs.desired_goal, sigma, &mut self.streams.noise)
             };
             let step = self.env.step(&action).expect("actions are clipped and finite");
             ep.actions.extend_from_slice(&action);

@@ -66,4 +66,9 @@ impl Policy {
     pub fn act(&self, obs: &[f32], goal: &[f32]) -> Vec<f32> {
         self.forward(&self.input(obs, goal))
     }
+
+    /// Training's exploration: clip(π(s) + σ N(0, I), -1, 1), the noise drawn from `rng`.
+    pub fn explore(&self, obs: &[f32], goal: &[f32], sigma: f32, rng: &mut crate::seed::Rng32) -> Vec<f32> {
+        self.act(obs, goal).into_iter().map(|a| (a + sigma * rng.normal()).clamp(-1.0, 1.0)).collect()
+    }
 }
