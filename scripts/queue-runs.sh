@@ -2,7 +2,8 @@
 # Runs 150K-step trainings one after another on one core, each into
 # runs/<task>/<method>-<replay.demos>/s<seed> with its own log beside it; a run whose folder
 # holds a checkpoint is resumed, a finished one skipped. AC-SSIL and Actor-SSIL use the
-# gemm k-NN (the exact batched search), as the committed results do.
+# gemm k-NN (the exact batched search), as the committed results do. DEMOS is a replay.demos
+# value, or recorded-keep for replay.demos = "recorded" with replay.keep_demos = true.
 #
 # usage: scripts/queue-runs.sh CORE TASK:METHOD:SEED:DEMOS...
 #   e.g. nohup scripts/queue-runs.sh 1 peg-transfer:ac-ssil:2:recorded peg-transfer:base-ac:1:recorded &
@@ -24,10 +25,12 @@ for spec in "$@"; do
   fi
   knn=()
   [ "$method" != base-ac ] && knn=(--set 'ssil.knn="gemm"')
+  replay=(--set "replay.demos=\"${demos%-keep}\"")
+  [ "$demos" = recorded-keep ] && replay+=(--set replay.keep_demos=true)
   if [ -f "$dir/checkpoint.safetensors" ]; then
     cmd=("$bin" train --resume "$dir")
   else
-    cmd=("$bin" train --task "$task" --method "$method" --seed "$seed" --set "replay.demos=\"$demos\"" "${knn[@]}" --out "$dir")
+    cmd=("$bin" train --task "$task" --method "$method" --seed "$seed" "${replay[@]}" "${knn[@]}" --out "$dir")
   fi
   echo "$(date -u +%FT%TZ) start: ${cmd[*]}"
   OMP_NUM_THREADS=1 taskset -c "$core" "${cmd[@]}" >>"$dir.log" 2>&1

@@ -21,8 +21,10 @@ def curve(run):
 
 
 def setting(run):
+    """replay.demos, with "+keep" where replay.keep_demos kept the demo episodes."""
     with open(Path(run) / "config.toml", "rb") as f:
-        return tomllib.load(f)["replay"]["demos"]
+        replay = tomllib.load(f)["replay"]
+    return replay["demos"] + ("+keep" if replay.get("keep_demos") else "")
 
 
 def curves_table(runs):

@@ -186,13 +186,16 @@ pub struct ReplayConfig {
     pub her_future_p: f32,
     /// How the demos enter the replay buffer; `recorded` (the paper's protocol) by default.
     pub demos: DemoReplay,
+    /// An option beyond the DEX code (off by default): once the buffer is full, random-slot
+    /// replacement skips the demo episodes, so `recorded` demos stay for the whole run.
+    pub keep_demos: bool,
     #[serde(rename = "demo_transitions", skip_serializing, deserialize_with = "retired_demo_transitions")]
     retired: (),
 }
 
 impl Default for ReplayConfig {
     fn default() -> Self {
-        ReplayConfig { capacity: 100_000, her_future_p: 0.8, demos: DemoReplay::Recorded, retired: () }
+        ReplayConfig { capacity: 100_000, her_future_p: 0.8, demos: DemoReplay::Recorded, keep_demos: false, retired: () }
     }
 }
 

@@ -201,3 +201,34 @@ fn demo_transitions_enter_the_replay_with_their_actions() {
     let err = t.store_demo_transitions(&state_only).err().unwrap();
     assert!(err.to_string().contains("state-only"), "{err}");
 }
+
+/// `replay.keep_demos`: once the buffer is full, agent episodes replace agent episodes only,
+/// so every demo transition is still there; without it the same run loses demo episodes.
+#[test]
+fn kept_demos_survive_a_full_buffer() {
+    let set = collect(Task::NeedlePick, 3, 2, true, &mut |_, _| {}).unwrap();
+    let run = |keep: bool| {
+        let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
+        cfg.replay.capacity = 5 * MAX_STEPS; // 3 demo episodes + 2 agent slots
+        cfg.replay.keep_demos = keep;
+        cfg.train.seed_episodes = 12;
+        let mut t = acssil_core::learn::agent::Trainer::new(&cfg, None).unwrap();
+        t.store_demo_transitions(&set).unwrap();
+        for _ in 0..12 {
+            t.train_episode(&|| 0.0).unwrap();
+        }
+        assert_eq!((t.replay.size, t.replay.stored), (5, 15));
+        let a = Task::NeedlePick.act_dim();
+        let demo_actions = &set.action.as_ref().unwrap()[..];
+        (0..3).filter(|&e| t.replay.actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a] == demo_actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a]).count()
+    };
+    assert_eq!(run(true), 3, "every demo episode kept");
+    assert!(run(false) < 3, "DEX's rule replaces demo episodes too");
+
+    let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
+    cfg.replay.capacity = 3 * MAX_STEPS;
+    cfg.replay.keep_demos = true;
+    let mut t = acssil_core::learn::agent::Trainer::new(&cfg, None).unwrap();
+    let err = t.store_demo_transitions(&set).err().unwrap();
+    assert!(err.to_string().contains("raise replay.capacity"), "{err}");
+}

@@ -27,6 +27,8 @@ struct State {
     streams: Streams,
     replay_size: usize,
     replay_stored: u64,
+    #[serde(default)]
+    replay_pinned: usize,
     metrics_rows: usize,
 }
 
@@ -65,6 +67,7 @@ pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()>
         streams: t.streams.clone(),
         replay_size: r.size,
         replay_stored: r.stored,
+        replay_pinned: r.pinned,
         metrics_rows,
     };
     let tensors: Vec<(&str, Vec<usize>, &[f32])> =
@@ -129,6 +132,7 @@ pub fn load(
     t.replay.actions = read(&st, "replay.actions")?;
     t.replay.size = state.replay_size;
     t.replay.stored = state.replay_stored;
+    t.replay.pinned = state.replay_pinned;
     t.streams = state.streams;
     t.env_steps = state.env_steps;
     t.episodes = state.episodes;

@@ -124,6 +124,9 @@ fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
     for s in &args.set {
         cfg = apply_set(&cfg, s)?;
     }
+    if cfg.replay.keep_demos && cfg.replay.demos != DemoReplay::Recorded {
+        bail!("replay.keep_demos keeps the recorded demo episodes in the buffer; it needs replay.demos = \"recorded\"");
+    }
     let t = &cfg.train;
     let log_steps = t.log_every_episodes * 50;
     if log_steps == 0 || t.checkpoint_every % log_steps != 0 || t.eval_every % log_steps != 0 {
@@ -234,6 +237,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 "git_revision": git_revision(),
                 "demos": args.demos.as_ref().map(|p| p.display().to_string()),
                 "replay_demos": cfg.replay.demos.name(),
+                "replay_keep_demos": cfg.replay.keep_demos,
             });
             crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
             crate::write_atomically(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
@@ -243,11 +247,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     };
     let cfg = trainer.cfg().clone();
     eprintln!(
-        "acssil train: {} {} seed {}, replay.demos = {}, {} steps, run folder {}",
+        "acssil train: {} {} seed {}, replay.demos = {}{}, {} steps, run folder {}",
         cfg.task,
         cfg.method,
         cfg.seed,
         cfg.replay.demos,
+        if cfg.replay.keep_demos { " (kept: never replaced)" } else { "" },
         cfg.train.steps,
         dir.display()
     );

@@ -114,6 +114,10 @@ fn bad_input_is_refused_with_exit_2() {
     let old = d.with_extension("toml");
     std::fs::write(&old, "[replay]\ndemo_transitions = true\n").unwrap();
     expect_2(&["train", "--config", old.to_str().unwrap(), "--out", d.to_str().unwrap()], "write replay.demos = \"recorded\"");
+    expect_2(
+        &["train", "--set", "replay.demos=\"none\"", "--set", "replay.keep_demos=true", "--out", d.to_str().unwrap()],
+        "replay.keep_demos keeps the recorded demo episodes",
+    );
     let gauze = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/demos/gauze-retrieve.safetensors");
     expect_2(&["train", "--demos", gauze, "--out", d.to_str().unwrap()], "expected needle-pick");
 
@@ -157,4 +161,30 @@ fn nan_losses_stop_training_and_keep_the_last_checkpoint() {
     // It resumes from step 200, so the run can be continued with saner settings.
     let o = acssil(&["train", "--resume", d.to_str().unwrap(), "--steps", "300"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// `replay.keep_demos` is part of the state a checkpoint holds: with a buffer that fills
+/// (100 demo episodes + 4 agent slots), a run resumed at 400 steps matches one run straight to 600.
+#[test]
+fn kept_demos_resume_exactly() {
+    let keep = ["--set", "replay.keep_demos=true", "--set", "replay.capacity=5200"];
+    let run = |dir: &Path, steps: &str| {
+        let mut args = vec!["train", "--task", "needle-pick", "--method", "base-ac", "--seed", "4", "--steps", steps, "--out", dir.to_str().unwrap()];
+        args.extend_from_slice(TINY);
+        args.extend_from_slice(&keep);
+        let o = acssil(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        o
+    };
+    let a = fresh_dir("keep-a");
+    let o = run(&a, "600");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("replay.demos = recorded (kept: never replaced)"));
+    let run_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("run.json")).unwrap()).unwrap();
+    assert_eq!(run_json["replay_keep_demos"], true);
+    let c = fresh_dir("keep-c");
+    run(&c, "400");
+    let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "resumed run diverged");
+    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(c.join("policy.safetensors")).unwrap());
 }

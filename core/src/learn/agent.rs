@@ -453,6 +453,9 @@ impl Trainer {
                 self.agent.update_normalizers(&ep, &mut norm_rng);
             }
         }
+        if self.cfg().replay.keep_demos {
+            self.replay.pin_stored().map_err(LearnError::Config)?;
+        }
         self.agent.rebuild_matcher();
         Ok(())
     }

@@ -44,6 +44,9 @@ pub struct Replay {
     pub size: usize,
     /// Episodes stored so far (FIFO while filling, then a random slot is replaced, as DEX).
     pub stored: u64,
+    /// The first `pinned` episodes are never replaced (`replay.keep_demos`); 0 is DEX's rule.
+    #[serde(default)]
+    pub pinned: usize,
     pub obs: Vec<f32>,
     pub ag: Vec<f32>,
     pub g: Vec<f32>,
@@ -54,7 +57,7 @@ impl Replay {
     /// `capacity_transitions` / 50 episodes.
     pub fn new(task: Task, capacity_transitions: usize) -> Replay {
         let capacity = (capacity_transitions / T).max(1);
-        Replay { task, capacity, size: 0, stored: 0, obs: vec![], ag: vec![], g: vec![], actions: vec![] }
+        Replay { task, capacity, size: 0, stored: 0, pinned: 0, obs: vec![], ag: vec![], g: vec![], actions: vec![] }
     }
 
     fn dims(&self) -> (usize, usize) {
@@ -71,7 +74,7 @@ impl Replay {
             self.actions.extend_from_slice(&ep.actions);
             None
         } else {
-            Some(rng.below(self.capacity as u32) as usize)
+            Some(self.pinned + rng.below((self.capacity - self.pinned) as u32) as usize)
         };
         if let Some(i) = slot {
             self.obs[i * (T + 1) * o..(i + 1) * (T + 1) * o].copy_from_slice(&ep.obs);
@@ -80,6 +83,19 @@ impl Replay {
             self.actions[i * T * a..(i + 1) * T * a].copy_from_slice(&ep.actions);
         }
         self.stored += 1;
+    }
+
+    /// Keeps the episodes stored so far from ever being replaced. Refused when they would
+    /// leave no slot to replace.
+    pub fn pin_stored(&mut self) -> Result<(), String> {
+        if self.size >= self.capacity {
+            return Err(format!(
+                "replay.keep_demos: the {} demo episodes fill the whole buffer ({} episodes); raise replay.capacity",
+                self.size, self.capacity
+            ));
+        }
+        self.pinned = self.size;
+        Ok(())
     }
 
     /// Draws (episode, t, t_goal) index triples; t_goal = None keeps the episode's goal.
@@ -184,5 +200,28 @@ mod tests {
         }
         assert_eq!((r.size, r.stored), (2, 5));
         assert_eq!(r.obs.len(), 2 * 51 * 19);
+    }
+
+    #[test]
+    fn pinned_episodes_are_never_replaced() {
+        let task = Task::GauzeRetrieve;
+        let first_obs = |r: &Replay, e: usize| r.obs[e * 51 * 19];
+        let mut r = Replay::new(task, 150); // 3 episodes
+        let mut rng = Rng32::from_seed(5);
+        r.store(&toy_episode(7000.0, task), &mut rng);
+        r.pin_stored().unwrap();
+        let mut replaced = [false; 3];
+        for k in 0..200 {
+            r.store(&toy_episode(k as f32 * 10.0, task), &mut rng);
+            for (e, seen) in replaced.iter_mut().enumerate() {
+                *seen |= r.size == 3 && first_obs(&r, e) != 7000.0 && k > 1;
+            }
+        }
+        assert_eq!(first_obs(&r, 0), 7000.0, "the pinned episode survives 200 stores");
+        assert_eq!(replaced, [false, true, true], "the other slots are both replaced");
+        // Pinning a full buffer would leave nothing to replace.
+        let mut full = Replay::new(task, 50);
+        full.store(&toy_episode(1.0, task), &mut rng);
+        assert!(full.pin_stored().unwrap_err().contains("raise replay.capacity"));
     }
 }
