@@ -1,12 +1,15 @@
 #!/usr/bin/env python3
 """Prints markdown tables of eval success (every 10K steps) for run folders.
 
-usage: python3 scripts/results-table.py [--summary] results/needle-pick/*/s* ...
+usage: python3 scripts/results-table.py [--summary | --unseen] results/needle-pick/*/s* ...
 
 --summary: one row per run group (the folder above s<seed>) with each seed's final eval
-success, their mean and (population) standard deviation, and the replay.demos setting read
-from each run's config.toml; a group whose runs disagree on the setting is refused.
+success, their mean and (population) standard deviation, the same for the final policy over
+50 unseen episodes (unseen-eval.json), and the replay.demos setting read from each run's
+config.toml; a group whose runs disagree on the setting is refused.
+--unseen: the curves of every evaluated policy over 50 unseen episodes (unseen-eval-curve.csv).
 """
+import json
 import csv
 import statistics
 import sys
@@ -20,6 +23,19 @@ def curve(run):
     return {int(r["step"]): float(r["eval/success_rate"]) for r in rows}
 
 
+def unseen_curve(run):
+    path = Path(run) / "unseen-eval-curve.csv"
+    if not path.exists():
+        return {}
+    with open(path) as f:
+        return {int(r["step"]): float(r["unseen_success_rate_50"]) for r in csv.DictReader(f)}
+
+
+def unseen_final(run):
+    path = Path(run) / "unseen-eval.json"
+    return json.loads(path.read_text())["success_rate"] if path.exists() else None
+
+
 def setting(run):
     """replay.demos, with "+keep" where replay.keep_demos kept the demo episodes."""
     with open(Path(run) / "config.toml", "rb") as f:
@@ -27,8 +43,9 @@ def setting(run):
     return replay["demos"] + ("+keep" if replay.get("keep_demos") else "")
 
 
-def curves_table(runs):
-    curves = {run: curve(run) for run in runs}
+def curves_table(runs, read=curve):
+    curves = {run: read(run) for run in runs}
+    curves = {run: c for run, c in curves.items() if c}
     steps = sorted({s for c in curves.values() for s in c})
     print("| run | " + " | ".join(f"{s // 1000}K" for s in steps) + " |")
     print("|---|" + "---|" * len(steps))
@@ -41,28 +58,39 @@ def summary_table(runs):
     groups = {}
     for run in runs:
         groups.setdefault(str(Path(run).parent), []).append(run)
-    print("| runs | replay.demos | steps | final eval success per seed | mean | std |")
-    print("|---|---|---|---|---|---|")
+    print("| runs | replay.demos | steps | final eval success per seed (20 episodes) | mean | std | 50 unseen episodes per seed | mean | std |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for group, members in groups.items():
         settings = {setting(r) for r in members}
         if len(settings) != 1:
             sys.exit(f"{group}: runs of different replay.demos settings {sorted(settings)} are never pooled")
-        finals, steps = [], set()
+        finals, unseen, steps = [], [], set()
         for r in sorted(members):
             c = curve(r)
             last = max(c)
             steps.add(last)
             finals.append((Path(r).name, c[last]))
-        values = [v for _, v in finals]
-        per_seed = ", ".join(f"{name} {v:.2f}" for name, v in finals)
+            if unseen_final(r) is not None:
+                unseen.append((Path(r).name, unseen_final(r)))
         step = "/".join(f"{s // 1000}K" for s in sorted(steps))
         name = "/".join(Path(group).parts[-2:])
-        print(f"| {name} | {settings.pop()} | {step} | {per_seed} | {statistics.mean(values):.2f} | {statistics.pstdev(values):.2f} |")
+        print(f"| {name} | {settings.pop()} | {step} | {seed_cells(finals)} | {seed_cells(unseen)} |")
+
+
+def seed_cells(named):
+    """'s1 0.80, s2 0.70 | mean | std', or blanks where nothing was measured."""
+    if not named:
+        return " | | "
+    values = [v for _, v in named]
+    per_seed = ", ".join(f"{name} {v:.2f}" for name, v in named)
+    return f"{per_seed} | {statistics.mean(values):.2f} | {statistics.pstdev(values):.2f}"
 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
     if args and args[0] == "--summary":
         summary_table(args[1:])
+    elif args and args[0] == "--unseen":
+        curves_table(args[1:], unseen_curve)
     else:
         curves_table(args)
