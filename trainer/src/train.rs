@@ -183,16 +183,6 @@ impl Window {
     }
 }
 
-fn git_revision() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
-}
-
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let (dir, mut trainer, mut rows) = match &args.resume {
         Some(dir) => {
@@ -234,7 +224,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let run = serde_json::json!({
                 "command": std::env::args().collect::<Vec<_>>(),
-                "git_revision": git_revision(),
+                "git_revision": env!("ACSSIL_GIT_REVISION"),
                 "demos": args.demos.as_ref().map(|p| p.display().to_string()),
                 "replay_demos": cfg.replay.demos.name(),
                 "replay_keep_demos": cfg.replay.keep_demos,

@@ -56,7 +56,12 @@ fn same_seed_same_metrics_and_exact_resume() {
         assert!(a.join(f).exists(), "{f}");
     }
     let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("run.json")).unwrap()).unwrap();
-    assert!(run["git_revision"].is_string() && run["command"].is_array());
+    assert!(run["command"].is_array());
+    // The revision the binary was built from (a build script bakes it in).
+    let head = Command::new("git").args(["rev-parse", "HEAD"]).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    let head = String::from_utf8_lossy(&head.stdout).trim().to_string();
+    let revision = run["git_revision"].as_str().unwrap();
+    assert!(!head.is_empty() && revision.starts_with(&head), "run.json names {revision}, the checkout is at {head}");
     // The demo setting is named in run.json, config.toml and the trainer's first line.
     assert_eq!(run["replay_demos"], "recorded");
     assert!(std::fs::read_to_string(a.join("config.toml")).unwrap().contains("demos = \"recorded\""));
