@@ -41,6 +41,7 @@ fn shipped_policies_match_their_manifest() {
         // The success the manifest (and the results table) states on episodes training never
         // evaluated is what this build measures.
         let unseen = &entry["unseen_eval"];
+        assert_eq!(unseen["scene_version"], acssil_core::env::SCENE_VERSION, "{task}: re-measure it on this scene version");
         let (episodes, seed) = (unseen["episodes"].as_u64().unwrap() as usize, unseen["seed"].as_u64().unwrap());
         assert_ne!(seed, policy.info.seed, "{task}: the unseen seed must differ from the run's");
         let (rate, _) = acssil_core::learn::agent::evaluate(&policy, episodes, seed).unwrap();

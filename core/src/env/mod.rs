@@ -30,7 +30,9 @@ pub use scene::{ObjectKind, Scene, TABLE_TOP};
 /// 2: GauzeRetrieve's tray gained a half-space under its plate (the gauze could fall through).
 /// 3: SurRoL's table under every task (objects fell for ever); in a hand-over the closed arm
 /// takes the weld in the step the holder opens.
-pub const SCENE_VERSION: u32 = 3;
+/// 4: PegTransfer's block hole closed at its corners to SurRoL's radius (a block over the goal
+/// peg could rest 6.4 mm real off it and fail); the other tasks' trajectories are unchanged.
+pub const SCENE_VERSION: u32 = 4;
 /// Episode length (SurRoL's `max_episode_steps`).
 pub const MAX_STEPS: usize = 50;
 /// Goal size (a 3D position).

@@ -41,26 +41,34 @@ pub const BLOCK_WALL_HALF_THICKNESS: f32 = 0.004;
 pub const BLOCK_WALL_HALF_LENGTH: f32 = 0.0475;
 pub const BLOCK_MASS: f32 = 0.01;
 const WALL_DIRECTIONS_DEG: [f32; 3] = [180.0, 60.0, -60.0];
+/// SurRoL's block hole (its vhacd hulls, measured): nearly round, 4.0-4.1 mm real from the
+/// centre toward the walls and toward the corners alike, so a block resting over a peg sits at
+/// most 3.5 mm real from it, inside the 5 mm success radius. Three walls alone left the
+/// triangle's corners open (8.4 mm real toward a vertex): a block dropped over the goal peg
+/// could rest 6.4 mm off and score a failure. A filler in each corner closes the hole to this
+/// radius.
+pub const BLOCK_HOLE_RADIUS: f32 = 0.0041 * SCALING;
+const CORNER_DIRECTIONS_DEG: [f32; 3] = [0.0, 120.0, -120.0];
+/// Spans the triangle's inner width at the hole radius, ends buried in the walls.
+const CORNER_FILLER_HALF_LENGTH: f32 = 0.0125;
 
 pub fn board_top() -> f32 {
     BOARD_CENTRE.z + BOARD_SIZE.z / 2.0
 }
 
 pub fn block_collider() -> ColliderBuilder {
-    let parts = WALL_DIRECTIONS_DEG
+    // A slab of the block's height whose inner face is `radius` from the centre toward `deg`.
+    let slab = |deg: f32, centre_radius: f32, half_length: f32| {
+        let phi = deg.to_radians();
+        let centre = centre_radius * Vec3::new(libm::cosf(phi), libm::sinf(phi), 0.0);
+        let shape = SharedShape::cuboid(BLOCK_WALL_HALF_THICKNESS, half_length, BLOCK_HALF_HEIGHT);
+        (Pose::from_parts(centre, Quat::from_rotation_z(phi)), shape)
+    };
+    let walls = WALL_DIRECTIONS_DEG.iter().map(|&d| slab(d, BLOCK_WALL_RADIUS, BLOCK_WALL_HALF_LENGTH));
+    let fillers = CORNER_DIRECTIONS_DEG
         .iter()
-        .map(|d| {
-            let phi = d.to_radians();
-            let centre = BLOCK_WALL_RADIUS * Vec3::new(libm::cosf(phi), libm::sinf(phi), 0.0);
-            let wall = SharedShape::cuboid(
-                BLOCK_WALL_HALF_THICKNESS,
-                BLOCK_WALL_HALF_LENGTH,
-                BLOCK_HALF_HEIGHT,
-            );
-            (Pose::from_parts(centre, Quat::from_rotation_z(phi)), wall)
-        })
-        .collect();
-    ColliderBuilder::compound(parts)
+        .map(|&d| slab(d, BLOCK_HOLE_RADIUS + BLOCK_WALL_HALF_THICKNESS, CORNER_FILLER_HALF_LENGTH));
+    ColliderBuilder::compound(walls.chain(fillers).collect())
 }
 
 /// Block waypoint link 1 (URDF: (0.0025, 0.00433, 0) m, yaw -120°), the wall the expert grasps.
@@ -123,4 +131,40 @@ pub fn build(rng: &mut Rng32) -> Scene {
     };
     scene.settle();
     scene
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// How far a peg's centre can sit from the block's centre, toward `deg`: the first offset
+    /// along the ray at which the peg touches the block. The walls are upright prisms, so the
+    /// peg's cross-section at mid-height (a ball of its radius: parry's ball queries are exact)
+    /// meets them where the cylinder would.
+    fn peg_reach(deg: f32) -> f32 {
+        let block = block_collider().build();
+        let peg = rapier3d::parry::shape::Ball::new(PEG_RADIUS);
+        let dir = Vec3::new(libm::cosf(deg.to_radians()), libm::sinf(deg.to_radians()), 0.0);
+        let mut r = 0.0;
+        while r < 0.1 {
+            let at = Pose::from_parts(r * dir, Quat::IDENTITY);
+            if rapier3d::parry::query::intersection_test(&Pose::IDENTITY, block.shape(), &at, &peg).unwrap().intersecting {
+                return r;
+            }
+            r += 0.0001;
+        }
+        panic!("the peg never meets the block toward {deg} degrees");
+    }
+
+    /// SurRoL's block lets a peg's centre reach 3.1-3.5 mm real from the block centre in every
+    /// direction (its hulls, measured); ours must stay inside the 5 mm success radius too, or a
+    /// block dropped over the goal peg can rest where it scores a failure.
+    #[test]
+    fn a_block_over_a_peg_rests_inside_the_success_radius() {
+        let reach: Vec<f32> = (0..72).map(|i| peg_reach(i as f32 * 5.0)).collect();
+        let (lo, hi) = reach.iter().fold((f32::MAX, 0.0f32), |(lo, hi), &r| (lo.min(r), hi.max(r)));
+        let real_mm = |r: f32| r / SCALING * 1000.0;
+        assert!(real_mm(hi) < 4.0, "the peg reaches {:.2} mm real from the centre", real_mm(hi));
+        assert!(real_mm(lo) > 2.8, "the hole is tighter than SurRoL's: {:.2} mm real", real_mm(lo));
+    }
 }
