@@ -44,6 +44,11 @@ pub struct TrainArgs {
     /// Continue the run in this folder from its checkpoint.
     #[arg(long, conflicts_with_all = ["task", "method", "seed", "demos", "config", "set", "out"])]
     resume: Option<PathBuf>,
+    /// With --resume: switch replay.keep_demos on from the checkpoint, which must be from
+    /// before the buffer first replaced an episode (so the run is the one keep_demos from the
+    /// start makes). For a paired measurement, resume a copy of the run folder.
+    #[arg(long, requires = "resume")]
+    keep_demos: bool,
 }
 
 /// The shipped demos for `task`, or the given file; refuses files for other tasks.
@@ -195,6 +200,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             })?;
             if let Some(s) = args.steps {
                 trainer.agent.cfg.train.steps = s;
+            }
+            if args.keep_demos && !trainer.cfg().replay.keep_demos {
+                let set = load_demos_with_actions(trainer.cfg().task, demos_path.as_deref())?;
+                trainer.keep_demos_from_now(&set)?;
+                let mut run = run.clone();
+                run["keep_demos_from_step"] = trainer.env_steps.into();
+                run["replay_keep_demos"] = true.into();
+                crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
+                crate::write_atomically(&dir.join("config.toml"), toml::to_string(trainer.cfg())?.as_bytes())?;
             }
             truncate_metrics(&dir.join("metrics.csv"), rows)?;
             (dir.clone(), trainer, rows)

@@ -192,4 +192,28 @@ fn kept_demos_resume_exactly() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "resumed run diverged");
     assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(c.join("policy.safetensors")).unwrap());
+
+    // Switched on at a checkpoint from before the first replacement (200 steps: 4 agent
+    // episodes in the 4 slots beside the demos), it is the same run as keep_demos from the start.
+    let d = fresh_dir("keep-d");
+    let mut args = vec!["train", "--task", "needle-pick", "--method", "base-ac", "--seed", "4", "--steps", "200", "--out", d.to_str().unwrap()];
+    args.extend_from_slice(TINY);
+    args.extend_from_slice(&["--set", "replay.capacity=5200"]);
+    assert!(acssil(&args).status.success());
+    let o = acssil(&["train", "--resume", d.to_str().unwrap(), "--steps", "600", "--keep-demos"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(metrics_without_clock(&a), metrics_without_clock(&d), "keep_demos switched on at 200 steps");
+    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(d.join("policy.safetensors")).unwrap());
+    let run_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("run.json")).unwrap()).unwrap();
+    assert_eq!((run_json["keep_demos_from_step"].as_u64(), run_json["replay_keep_demos"].as_bool()), (Some(200), Some(true)));
+
+    // After the buffer has replaced episodes it is refused: the demos may already be gone.
+    let e = fresh_dir("keep-e");
+    let mut args = vec!["train", "--task", "needle-pick", "--method", "base-ac", "--seed", "4", "--steps", "400", "--out", e.to_str().unwrap()];
+    args.extend_from_slice(TINY);
+    args.extend_from_slice(&["--set", "replay.capacity=5200"]);
+    assert!(acssil(&args).status.success());
+    let o = acssil(&["train", "--resume", e.to_str().unwrap(), "--steps", "600", "--keep-demos"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("before the buffer first replaces an episode"), "{}", String::from_utf8_lossy(&o.stderr));
 }

@@ -454,9 +454,35 @@ impl Trainer {
             }
         }
         if self.cfg().replay.keep_demos {
-            self.replay.pin_stored().map_err(LearnError::Config)?;
+            self.replay.pin(set.episodes).map_err(LearnError::Config)?;
         }
         self.agent.rebuild_matcher();
+        Ok(())
+    }
+
+    /// Switches `replay.keep_demos` on in a resumed `recorded` run whose buffer has not yet
+    /// replaced an episode: the run then goes on as one with `keep_demos` from the start
+    /// would have (pinning changes nothing until the first replacement). `set` is the run's
+    /// demo file; its episodes must be the first ones in the buffer.
+    pub fn keep_demos_from_now(&mut self, set: &DemoSet) -> Result<()> {
+        if self.cfg().replay.demos != crate::config::DemoReplay::Recorded {
+            return Err(LearnError::Config("replay.keep_demos needs replay.demos = \"recorded\"".into()));
+        }
+        if self.replay.stored != self.replay.size as u64 {
+            return Err(LearnError::Config(format!(
+                "replay.keep_demos can be switched on only before the buffer first replaces an episode; \
+                 this checkpoint (env step {}) has replaced {}",
+                self.env_steps,
+                self.replay.stored - self.replay.size as u64
+            )));
+        }
+        let n = set.episodes * MAX_STEPS * set.task.act_dim();
+        let actions = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
+        if set.task != self.cfg().task || self.replay.actions.get(..n) != Some(&actions[..n]) {
+            return Err(LearnError::Config("the buffer does not start with this demo file's episodes".into()));
+        }
+        self.replay.pin(set.episodes).map_err(LearnError::Config)?;
+        self.agent.cfg.replay.keep_demos = true;
         Ok(())
     }
 

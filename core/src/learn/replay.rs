@@ -85,16 +85,16 @@ impl Replay {
         self.stored += 1;
     }
 
-    /// Keeps the episodes stored so far from ever being replaced. Refused when they would
-    /// leave no slot to replace.
-    pub fn pin_stored(&mut self) -> Result<(), String> {
-        if self.size >= self.capacity {
+    /// Keeps the first `n` episodes from ever being replaced. Refused when they would leave
+    /// no slot to replace.
+    pub fn pin(&mut self, n: usize) -> Result<(), String> {
+        if n >= self.capacity {
             return Err(format!(
-                "replay.keep_demos: the {} demo episodes fill the whole buffer ({} episodes); raise replay.capacity",
-                self.size, self.capacity
+                "replay.keep_demos: the {n} demo episodes fill the whole buffer ({} episodes); raise replay.capacity",
+                self.capacity
             ));
         }
-        self.pinned = self.size;
+        self.pinned = n.min(self.size);
         Ok(())
     }
 
@@ -209,7 +209,7 @@ mod tests {
         let mut r = Replay::new(task, 150); // 3 episodes
         let mut rng = Rng32::from_seed(5);
         r.store(&toy_episode(7000.0, task), &mut rng);
-        r.pin_stored().unwrap();
+        r.pin(1).unwrap();
         let mut replaced = [false; 3];
         for k in 0..200 {
             r.store(&toy_episode(k as f32 * 10.0, task), &mut rng);
@@ -222,6 +222,6 @@ mod tests {
         // Pinning a full buffer would leave nothing to replace.
         let mut full = Replay::new(task, 50);
         full.store(&toy_episode(1.0, task), &mut rng);
-        assert!(full.pin_stored().unwrap_err().contains("raise replay.capacity"));
+        assert!(full.pin(1).unwrap_err().contains("raise replay.capacity"));
     }
 }
