@@ -172,22 +172,25 @@ fn nan_losses_stop_training_and_keep_the_last_checkpoint() {
 /// (100 demo episodes + 4 agent slots), a run resumed at 400 steps matches one run straight to 600.
 #[test]
 fn kept_demos_resume_exactly() {
-    let keep = ["--set", "replay.keep_demos=true", "--set", "replay.capacity=5200"];
-    let run = |dir: &Path, steps: &str| {
+    // Base AC on a buffer of 104 episodes: the 100 demos and 4 agent slots.
+    let run = |dir: &Path, steps: &str, keep: bool| {
         let mut args = vec!["train", "--task", "needle-pick", "--method", "base-ac", "--seed", "4", "--steps", steps, "--out", dir.to_str().unwrap()];
         args.extend_from_slice(TINY);
-        args.extend_from_slice(&keep);
+        args.extend_from_slice(&["--set", "replay.capacity=5200"]);
+        if keep {
+            args.extend_from_slice(&["--set", "replay.keep_demos=true"]);
+        }
         let o = acssil(&args);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         o
     };
     let a = fresh_dir("keep-a");
-    let o = run(&a, "600");
+    let o = run(&a, "600", true);
     assert!(String::from_utf8_lossy(&o.stderr).contains("replay.demos = recorded (kept: never replaced)"));
     let run_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("run.json")).unwrap()).unwrap();
     assert_eq!(run_json["replay_keep_demos"], true);
     let c = fresh_dir("keep-c");
-    run(&c, "400");
+    run(&c, "400", true);
     let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "resumed run diverged");
@@ -196,10 +199,7 @@ fn kept_demos_resume_exactly() {
     // Switched on at a checkpoint from before the first replacement (200 steps: 4 agent
     // episodes in the 4 slots beside the demos), it is the same run as keep_demos from the start.
     let d = fresh_dir("keep-d");
-    let mut args = vec!["train", "--task", "needle-pick", "--method", "base-ac", "--seed", "4", "--steps", "200", "--out", d.to_str().unwrap()];
-    args.extend_from_slice(TINY);
-    args.extend_from_slice(&["--set", "replay.capacity=5200"]);
-    assert!(acssil(&args).status.success());
+    run(&d, "200", false);
     let o = acssil(&["train", "--resume", d.to_str().unwrap(), "--steps", "600", "--keep-demos"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(metrics_without_clock(&a), metrics_without_clock(&d), "keep_demos switched on at 200 steps");
@@ -209,10 +209,7 @@ fn kept_demos_resume_exactly() {
 
     // After the buffer has replaced episodes it is refused: the demos may already be gone.
     let e = fresh_dir("keep-e");
-    let mut args = vec!["train", "--task", "needle-pick", "--method", "base-ac", "--seed", "4", "--steps", "400", "--out", e.to_str().unwrap()];
-    args.extend_from_slice(TINY);
-    args.extend_from_slice(&["--set", "replay.capacity=5200"]);
-    assert!(acssil(&args).status.success());
+    run(&e, "400", false);
     let o = acssil(&["train", "--resume", e.to_str().unwrap(), "--steps", "600", "--keep-demos"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("before the buffer first replaces an episode"), "{}", String::from_utf8_lossy(&o.stderr));
