@@ -171,6 +171,11 @@ impl core::fmt::Display for DemoReplay {
 pub const RETIRED_DEMO_TRANSITIONS: &str = "replay.demo_transitions is gone: write replay.demos = \"recorded\" \
      (what demo_transitions = true did; the default) or replay.demos = \"none\" (what false did)";
 
+/// Why `replay.keep_demos` is refused without `replay.demos = "recorded"` (one message for a
+/// new run's config and a resumed run's switch).
+pub const KEEP_DEMOS_NEEDS_RECORDED: &str =
+    "replay.keep_demos keeps the recorded demo episodes in the buffer; it needs replay.demos = \"recorded\"";
+
 /// Refuses the retired key with what to write instead, rather than serde's "unknown field".
 fn retired_demo_transitions<'de, D: serde::Deserializer<'de>>(_: D) -> Result<(), D::Error> {
     Err(serde::de::Error::custom(RETIRED_DEMO_TRANSITIONS))

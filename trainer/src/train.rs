@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use acssil_core::config::{Config, DemoReplay, Method, RETIRED_DEMO_TRANSITIONS};
+use acssil_core::config::{Config, DemoReplay, Method, KEEP_DEMOS_NEEDS_RECORDED, RETIRED_DEMO_TRANSITIONS};
 use acssil_core::demos::{DemoSet, StateDemos};
 use acssil_core::env::Task;
 use acssil_core::learn::agent::{evaluate, EpisodeOutcome, Trainer, UpdateStats};
@@ -130,7 +130,7 @@ fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
         cfg = apply_set(&cfg, s)?;
     }
     if cfg.replay.keep_demos && cfg.replay.demos != DemoReplay::Recorded {
-        bail!("replay.keep_demos keeps the recorded demo episodes in the buffer; it needs replay.demos = \"recorded\"");
+        bail!("{KEEP_DEMOS_NEEDS_RECORDED}");
     }
     let t = &cfg.train;
     let log_steps = t.log_every_episodes * 50;

@@ -57,7 +57,8 @@ pub fn board_top() -> f32 {
 }
 
 pub fn block_collider() -> ColliderBuilder {
-    // A slab of the block's height whose inner face is `radius` from the centre toward `deg`.
+    // An upright slab of the block's height, its centre `centre_radius` from the block's
+    // centre toward `deg`, its long side across that direction.
     let slab = |deg: f32, centre_radius: f32, half_length: f32| {
         let phi = deg.to_radians();
         let centre = centre_radius * Vec3::new(libm::cosf(phi), libm::sinf(phi), 0.0);

@@ -466,7 +466,7 @@ impl Trainer {
     /// demo file; its episodes must be the first ones in the buffer.
     pub fn keep_demos_from_now(&mut self, set: &DemoSet) -> Result<()> {
         if self.cfg().replay.demos != crate::config::DemoReplay::Recorded {
-            return Err(LearnError::Config("replay.keep_demos needs replay.demos = \"recorded\"".into()));
+            return Err(LearnError::Config(crate::config::KEEP_DEMOS_NEEDS_RECORDED.into()));
         }
         if self.replay.stored != self.replay.size as u64 {
             return Err(LearnError::Config(format!(
