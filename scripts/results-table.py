@@ -8,11 +8,14 @@ success, their mean and (population) standard deviation, the same for the final 
 50 unseen episodes (unseen-eval.json), and the replay.demos setting read from each run's
 config.toml; a group whose runs disagree on the setting is refused.
 --unseen: the curves of every evaluated policy over 50 unseen episodes (unseen-eval-curve.csv).
+--commands: each run's command line (from run.json, the binary named `acssil`, --out left
+out) and the revision its binary was built from.
 """
 import json
 import csv
 import statistics
 import sys
+import shlex
 import tomllib
 from pathlib import Path
 
@@ -77,6 +80,22 @@ def summary_table(runs):
         print(f"| {name} | {settings.pop()} | {step} | {seed_cells(finals)} | {seed_cells(unseen)} |")
 
 
+def commands_table(runs):
+    print("| run | command | revision |")
+    print("|---|---|---|")
+    for run in runs:
+        info = json.loads((Path(run) / "run.json").read_text())
+        argv = info["command"][1:]
+        if "--out" in argv:
+            at = argv.index("--out")
+            del argv[at:at + 2]
+        command = f"`{shlex.join(['acssil', *argv])}`"
+        if "keep_demos_from_step" in info:
+            command += f" (then `--resume --keep-demos` at {info['keep_demos_from_step'] // 1000}K)"
+        name = "/".join(Path(run).parts[-3:])
+        print(f"| {name} | {command} | {info['git_revision'][:7]} |")
+
+
 def seed_cells(named):
     """'s1 0.80, s2 0.70 | mean | std', or blanks where nothing was measured."""
     if not named:
@@ -90,6 +109,8 @@ if __name__ == "__main__":
     args = sys.argv[1:]
     if args and args[0] == "--summary":
         summary_table(args[1:])
+    elif args and args[0] == "--commands":
+        commands_table(args[1:])
     elif args and args[0] == "--unseen":
         curves_table(args[1:], unseen_curve)
     else:
