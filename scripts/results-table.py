@@ -8,6 +8,8 @@ success, their mean and (population) standard deviation, the same for the final 
 50 unseen episodes (unseen-eval.json), and the replay.demos setting read from each run's
 config.toml; a group whose runs disagree on the setting is refused.
 --unseen: the curves of every evaluated policy over 50 unseen episodes (unseen-eval-curve.csv).
+--reference: curves of reference runs (the DEX code on SurRoL; folders holding the DEX
+logger's eval.csv, success over its 20 eval episodes at each evaluation).
 --commands: each run's command line (from run.json, the binary named `acssil`, --out left
 out) and the revision its binary was built from.
 """
@@ -32,6 +34,11 @@ def unseen_curve(run):
         return {}
     with open(path) as f:
         return {int(r["step"]): float(r["unseen_success_rate_50"]) for r in csv.DictReader(f)}
+
+
+def reference_curve(run):
+    with open(Path(run) / "eval.csv") as f:
+        return {int(float(r["step"])): float(r["episode_sr"]) for r in csv.DictReader(f)}
 
 
 def unseen_final(run):
@@ -111,6 +118,8 @@ if __name__ == "__main__":
         summary_table(args[1:])
     elif args and args[0] == "--commands":
         commands_table(args[1:])
+    elif args and args[0] == "--reference":
+        curves_table(args[1:], reference_curve)
     elif args and args[0] == "--unseen":
         curves_table(args[1:], unseen_curve)
     else:

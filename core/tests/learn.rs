@@ -4,7 +4,8 @@
 use acssil_core::config::{ActionDistance, Config, Method};
 use acssil_core::demos::collect;
 use acssil_core::env::{Task, MAX_STEPS};
-use acssil_core::learn::agent::{action_distance, actor_loss, critic_target, Agent};
+use acssil_core::learn::ddpg::Ddpg;
+use acssil_core::learn::losses::{action_distance, actor_loss, critic_target};
 use acssil_core::learn::replay::{Episode, Replay};
 use acssil_core::seed::Rng32;
 use candle_core::{Device, Tensor};
@@ -71,8 +72,8 @@ fn small_config(task: Task, method: Method) -> Config {
 fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
     let task = Task::NeedlePick;
     let demos = collect(task, 4, 2, false, &mut |_, _| {}).unwrap().into_state_only();
-    let agent = Agent::new(&small_config(task, Method::AcSsil), Some(demos)).unwrap();
-    let matcher = agent.matcher().unwrap();
+    let learner = Ddpg::new(&small_config(task, Method::AcSsil), Some(demos)).unwrap();
+    let matcher = learner.matcher().unwrap();
     assert_eq!(matcher.len(), 4 * 51);
     let mut rng = Rng32::from_seed(1);
     let queries: Vec<f32> = (0..3 * 22).map(|_| rng.normal()).collect();
@@ -80,7 +81,7 @@ fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
     // share neighbours, which the one forward over distinct demo states must keep apart.
     let mut second: Vec<f32> = queries[22..44].to_vec();
     second.extend(queries[..22].iter().map(|v| v + 0.01));
-    let (sets, _) = agent.pseudo_labels(&[&queries, &second], &|| 0.0).unwrap();
+    let (sets, _) = learner.pseudo_labels(&[&queries, &second], &|| 0.0).unwrap();
     assert_eq!(sets.len(), 2);
     let first = sets[0].to_vec2::<f32>().unwrap();
     let repeated = sets[1].to_vec2::<f32>().unwrap();
@@ -92,7 +93,7 @@ fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
         let mut mean = vec![0.0f32; 5];
         for (_, j) in matcher.brute_force(q, 5) {
             let x = Tensor::from_slice(matcher.key(j), (1, 22), &Device::Cpu).unwrap();
-            let a = agent.actor_target.forward(&x).unwrap().tanh().unwrap().to_vec2::<f32>().unwrap();
+            let a = learner.actor_target.forward(&x).unwrap().tanh().unwrap().to_vec2::<f32>().unwrap();
             for (m, v) in mean.iter_mut().zip(&a[0]) {
                 *m += v / 5.0;
             }
@@ -105,10 +106,10 @@ fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
 
 #[test]
 fn methods_that_need_demos_refuse_to_start_without_them() {
-    assert!(Agent::new(&small_config(Task::NeedlePick, Method::AcSsil), None).is_err());
-    assert!(Agent::new(&small_config(Task::NeedlePick, Method::BaseAc), None).is_ok());
+    assert!(Ddpg::new(&small_config(Task::NeedlePick, Method::AcSsil), None).is_err());
+    assert!(Ddpg::new(&small_config(Task::NeedlePick, Method::BaseAc), None).is_ok());
     let demos = collect(Task::GauzeRetrieve, 1, 2, false, &mut |_, _| {}).unwrap().into_state_only();
-    let err = Agent::new(&small_config(Task::NeedlePick, Method::ActorSsil), Some(demos)).err().unwrap();
+    let err = Ddpg::new(&small_config(Task::NeedlePick, Method::ActorSsil), Some(demos)).err().unwrap();
     assert!(err.to_string().contains("gauze-retrieve"), "{err}");
 }
 
@@ -123,7 +124,7 @@ fn ddpg_solves_a_probe_problem() {
     cfg.ddpg.batch_size = 64;
     cfg.ddpg.action_l2 = 0.0;
     cfg.replay.her_future_p = 0.0;
-    let mut agent = Agent::new(&cfg, None).unwrap();
+    let mut learner = Ddpg::new(&cfg, None).unwrap();
     let mut replay = Replay::new(task, 100_000);
     let mut rng = Rng32::from_seed(11);
     for _ in 0..40 {
@@ -143,14 +144,14 @@ fn ddpg_solves_a_probe_problem() {
             let hit = ep.actions[t * 5] > 0.0;
             ep.ag.extend_from_slice(if hit { &goal } else { &[0.0, 0.0, 0.0] });
         }
-        agent.update_normalizers(&ep, &mut rng);
+        learner.update_normalizers(&ep, &mut rng);
         replay.store(&ep, &mut rng);
     }
     let mut sample_rng = Rng32::from_seed(12);
     for _ in 0..400 {
-        agent.update(&replay, &mut sample_rng, 0, &|| 0.0).unwrap();
+        learner.update(&replay, &mut sample_rng, 0, &|| 0.0).unwrap();
     }
-    let policy = agent.policy(0).unwrap();
+    let policy = learner.policy(0).unwrap();
     let mut pushes = 0;
     for _ in 0..50 {
         let obs: Vec<f32> = (0..19).map(|_| rng.normal()).collect();
@@ -166,12 +167,12 @@ fn same_seed_same_updates() {
         let mut cfg = small_config(Task::NeedlePick, Method::AcSsil);
         cfg.train.seed_episodes = 2;
         cfg.train.updates_per_episode = 3;
-        let mut t = acssil_core::learn::agent::Trainer::new(&cfg, Some(demos)).unwrap();
+        let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, Some(demos)).unwrap();
         let mut out = vec![];
         for _ in 0..4 {
             out.push(format!("{:?}", t.train_episode(&|| 0.0).unwrap().update));
         }
-        (out, t.agent.actor.to_vecs().unwrap())
+        (out, t.learner.actor.to_vecs().unwrap())
     };
     assert_eq!(run(), run());
 }
@@ -183,8 +184,8 @@ fn demo_transitions_enter_the_replay_with_their_actions() {
     let set = collect(Task::NeedlePick, 3, 2, true, &mut |_, _| {}).unwrap();
     let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
     cfg.replay.demos = acssil_core::config::DemoReplay::Recorded;
-    let mut t = acssil_core::learn::agent::Trainer::new(&cfg, None).unwrap();
-    let before = t.agent.obs_norm.stats_f32();
+    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, None).unwrap();
+    let before = t.learner.obs_norm.stats_f32();
     t.store_demo_transitions(&set).unwrap();
     assert_eq!(t.replay.size, 3);
     let (o, a) = (Task::NeedlePick.obs_dim(), Task::NeedlePick.act_dim());
@@ -193,7 +194,7 @@ fn demo_transitions_enter_the_replay_with_their_actions() {
     let row = 51 + 7;
     assert_eq!(t.replay.obs[row * o..(row + 1) * o], set.observation[row * o..(row + 1) * o]);
     assert_eq!(t.replay.g[(50 + 7) * 3..(50 + 8) * 3], set.desired_goal[row * 3..(row + 1) * 3]);
-    assert_ne!(t.agent.obs_norm.stats_f32(), before, "base-ac's normaliser saw the demo states");
+    assert_ne!(t.learner.obs_norm.stats_f32(), before, "base-ac's normaliser saw the demo states");
     assert_eq!(t.replay.actions.len(), 3 * MAX_STEPS * a);
 
     let mut state_only = set.clone();
@@ -212,7 +213,7 @@ fn kept_demos_survive_a_full_buffer() {
         cfg.replay.capacity = 5 * MAX_STEPS; // 3 demo episodes + 2 agent slots
         cfg.replay.keep_demos = keep;
         cfg.train.seed_episodes = 12;
-        let mut t = acssil_core::learn::agent::Trainer::new(&cfg, None).unwrap();
+        let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, None).unwrap();
         t.store_demo_transitions(&set).unwrap();
         for _ in 0..12 {
             t.train_episode(&|| 0.0).unwrap();
@@ -228,7 +229,7 @@ fn kept_demos_survive_a_full_buffer() {
     let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
     cfg.replay.capacity = 3 * MAX_STEPS;
     cfg.replay.keep_demos = true;
-    let mut t = acssil_core::learn::agent::Trainer::new(&cfg, None).unwrap();
+    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, None).unwrap();
     let err = t.store_demo_transitions(&set).err().unwrap();
     assert!(err.to_string().contains("raise replay.capacity"), "{err}");
 }

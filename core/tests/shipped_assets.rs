@@ -44,7 +44,7 @@ fn shipped_policies_match_their_manifest() {
         assert_eq!(unseen["scene_version"], acssil_core::env::SCENE_VERSION, "{task}: re-measure it on this scene version");
         let (episodes, seed) = (unseen["episodes"].as_u64().unwrap() as usize, unseen["seed"].as_u64().unwrap());
         assert_ne!(seed, policy.info.seed, "{task}: the unseen seed must differ from the run's");
-        let (rate, _) = acssil_core::learn::agent::evaluate(&policy, episodes, seed).unwrap();
+        let (rate, _) = acssil_core::learn::eval::evaluate(&policy, episodes, seed).unwrap();
         assert_eq!(rate, unseen["success_rate"].as_f64().unwrap(), "{task}: `acssil eval --policy assets/policies/{task}.safetensors --task {task} --episodes {episodes} --seed {seed}`");
     }
 }

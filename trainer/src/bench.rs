@@ -87,7 +87,7 @@ pub struct UpdateBenchArgs {
 }
 
 /// A trainer with a full-ish replay (random episodes) and the shipped demos, ready to update.
-fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]) -> anyhow::Result<acssil_core::learn::agent::Trainer> {
+fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]) -> anyhow::Result<acssil_core::learn::trainer::Trainer> {
     let mut cfg = acssil_core::config::Config { task, method, ..Default::default() };
     for s in set {
         cfg = crate::train::apply_set(&cfg, s)?;
@@ -95,7 +95,7 @@ fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]
     cfg.train.seed_episodes = 40;
     cfg.train.updates_per_episode = 0;
     let demos = crate::train::load_demos(task, None)?;
-    let mut t = acssil_core::learn::agent::Trainer::new(&cfg, Some(demos))?;
+    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, Some(demos))?;
     for _ in 0..40 {
         t.train_episode(&|| 0.0)?;
     }
@@ -111,32 +111,32 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
         let mut t = bench_trainer(args.task, method, &args.set)?;
         let mut rng = stream(7, Stream::Replay);
         for _ in 0..20 {
-            t.agent.update(&t.replay, &mut rng, 0, &clock)?;
+            t.learner.update(&t.replay, &mut rng, 0, &clock)?;
         }
         let t0 = Instant::now();
         let mut knn = 0.0;
         for _ in 0..args.iterations {
-            knn += t.agent.update(&t.replay, &mut rng, 0, &clock)?.knn_seconds;
+            knn += t.learner.update(&t.replay, &mut rng, 0, &clock)?.knn_seconds;
         }
         let ms = t0.elapsed().as_secs_f64() * 1e3 / args.iterations as f64;
         let threads = candle_core::utils::get_num_threads();
         let line = serde_json::json!({
             "bench": "update", "task": args.task.name(), "method": method.name(), "batch": 128,
-            "threads": threads, "knn": t.agent.cfg.ssil.knn, "ms_per_update": ms,
+            "threads": threads, "knn": t.learner.cfg.ssil.knn, "ms_per_update": ms,
             "knn_ms_per_update": knn * 1e3 / args.iterations as f64,
         });
         if args.json {
             println!("{line}")
         } else {
-            println!("{method}: {ms:.2} ms per update ({threads} threads, k-NN by {:?})", t.agent.cfg.ssil.knn)
+            println!("{method}: {ms:.2} ms per update ({threads} threads, k-NN by {:?})", t.learner.cfg.ssil.knn)
         }
     }
     // k-NN per batch of 128 queries: kiddo against brute force, same keys, same queries.
     let t = bench_trainer(args.task, Method::AcSsil, &[])?;
-    let matcher = t.agent.matcher().expect("SSIL builds a matcher");
+    let matcher = t.learner.matcher().expect("SSIL builds a matcher");
     let mut rng = stream(8, Stream::Replay);
     let batch = t.replay.sample(128, 0.8, &mut rng);
-    let rows = t.agent.inputs(&batch.obs, &batch.goal);
+    let rows = t.learner.inputs(&batch.obs, &batch.goal);
     let dim = rows.len() / 128;
     // Far: replay states of a random policy. Near: demo states with a little noise, which is
     // where SSIL's queries go once the agent behaves like the expert.

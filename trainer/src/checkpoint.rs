@@ -7,8 +7,7 @@ use std::path::Path;
 use acssil_core::config::Config;
 use acssil_core::demos::StateDemos;
 use acssil_core::io::write_f32_tensors;
-use acssil_core::learn::agent::{Streams, Trainer};
-use acssil_core::learn::mlp::{Adam, Mlp};
+use acssil_core::learn::trainer::{Streams, Trainer};
 use acssil_core::learn::norm::Normalizer;
 use anyhow::Context;
 use safetensors::SafeTensors;
@@ -32,27 +31,12 @@ struct State {
     metrics_rows: usize,
 }
 
-fn var_vecs(vars: &[candle_core::Var]) -> anyhow::Result<Vec<Vec<f32>>> {
-    Ok(vars.iter().map(|v| v.as_tensor().flatten_all()?.to_vec1::<f32>()).collect::<Result<_, _>>()?)
-}
-
-fn net_tensors(prefix: &str, values: Vec<Vec<f32>>, out: &mut Vec<(String, Vec<f32>)>) {
-    for (i, v) in values.into_iter().enumerate() {
-        out.push((format!("{prefix}.{i}"), v));
-    }
-}
-
 pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()> {
-    let a = &t.agent;
+    let a = &t.learner;
     let mut named: Vec<(String, Vec<f32>)> = vec![];
-    net_tensors("actor", a.actor.to_vecs()?, &mut named);
-    net_tensors("actor_target", a.actor_target.to_vecs()?, &mut named);
-    net_tensors("critic", a.critic.to_vecs()?, &mut named);
-    net_tensors("critic_target", a.critic_target.to_vecs()?, &mut named);
-    net_tensors("actor_opt.m", var_vecs(&a.actor_opt.m)?, &mut named);
-    net_tensors("actor_opt.v", var_vecs(&a.actor_opt.v)?, &mut named);
-    net_tensors("critic_opt.m", var_vecs(&a.critic_opt.m)?, &mut named);
-    net_tensors("critic_opt.v", var_vecs(&a.critic_opt.v)?, &mut named);
+    for (name, var) in a.params() {
+        named.push((name, var.as_tensor().flatten_all()?.to_vec1::<f32>()?));
+    }
     let r = &t.replay;
     for (name, v) in [("replay.obs", &r.obs), ("replay.ag", &r.ag), ("replay.g", &r.g), ("replay.actions", &r.actions)] {
         named.push((name.to_string(), v.clone()));
@@ -81,18 +65,21 @@ pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()>
     crate::write_atomically(path, &bytes)
 }
 
-fn restore_net(st: &SafeTensors<'_>, prefix: &str, net: &Mlp) -> anyhow::Result<()> {
-    let values = (0..net.vars().len()).map(|i| read(st, &format!("{prefix}.{i}"))).collect::<anyhow::Result<Vec<_>>>()?;
-    net.load_vecs(&values)?;
-    Ok(())
-}
-
-fn restore_adam(st: &SafeTensors<'_>, prefix: &str, opt: &mut Adam, t: u64) -> anyhow::Result<()> {
-    for (i, (m, v)) in opt.m.iter().zip(&opt.v).enumerate() {
-        m.set(&candle_core::Tensor::from_vec(read(st, &format!("{prefix}.m.{i}"))?, m.shape(), m.device())?)?;
-        v.set(&candle_core::Tensor::from_vec(read(st, &format!("{prefix}.v.{i}"))?, v.shape(), v.device())?)?;
+/// Overwrites every named parameter of the learner from the checkpoint, refusing a tensor
+/// that is missing or of another size than the learner's (a checkpoint of another shape).
+fn restore_params(st: &SafeTensors<'_>, t: &Trainer) -> anyhow::Result<()> {
+    for (name, var) in t.learner.params() {
+        let values = read(st, &name)?;
+        if values.len() != var.elem_count() {
+            anyhow::bail!(
+                "checkpoint tensor {name} holds {} values; this run's {name} has shape {:?} ({} values)",
+                values.len(),
+                var.dims(),
+                var.elem_count()
+            );
+        }
+        var.set(&candle_core::Tensor::from_vec(values, var.shape(), var.device())?)?;
     }
-    opt.t = t;
     Ok(())
 }
 
@@ -117,15 +104,12 @@ pub fn load(
     let cfg: Config = serde_json::from_str(md.get("config").context("checkpoint without config")?)?;
     let state: State = serde_json::from_str(md.get("state").context("checkpoint without state")?)?;
     let mut t = Trainer::new(&cfg, demos(&cfg)?)?;
-    restore_net(&st, "actor", &t.agent.actor)?;
-    restore_net(&st, "actor_target", &t.agent.actor_target)?;
-    restore_net(&st, "critic", &t.agent.critic)?;
-    restore_net(&st, "critic_target", &t.agent.critic_target)?;
-    restore_adam(&st, "actor_opt", &mut t.agent.actor_opt, state.actor_opt_t)?;
-    restore_adam(&st, "critic_opt", &mut t.agent.critic_opt, state.critic_opt_t)?;
-    t.agent.obs_norm = state.obs_norm;
-    t.agent.goal_norm = state.goal_norm;
-    t.agent.rebuild_matcher();
+    restore_params(&st, &t)?;
+    t.learner.actor_opt.t = state.actor_opt_t;
+    t.learner.critic_opt.t = state.critic_opt_t;
+    t.learner.obs_norm = state.obs_norm;
+    t.learner.goal_norm = state.goal_norm;
+    t.learner.rekey();
     t.replay.obs = read(&st, "replay.obs")?;
     t.replay.ag = read(&st, "replay.ag")?;
     t.replay.g = read(&st, "replay.g")?;
@@ -137,4 +121,34 @@ pub fn load(
     t.env_steps = state.env_steps;
     t.episodes = state.episodes;
     Ok((t, state.metrics_rows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use acssil_core::config::Method;
+
+    fn base_ac(hidden: usize) -> Trainer {
+        let mut cfg = Config { method: Method::BaseAc, ..Default::default() };
+        cfg.ddpg.hidden = hidden;
+        Trainer::new(&cfg, None).unwrap()
+    }
+
+    /// Parameters come back by name, and a tensor of another size is refused by name
+    /// rather than read into the wrong shape.
+    #[test]
+    fn params_restore_by_name_and_refuse_another_shape() {
+        let path = std::env::temp_dir().join(format!("acssil-ckpt-{}.safetensors", std::process::id()));
+        let saved = base_ac(16);
+        save(&path, &saved, 0).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let mut same = base_ac(16);
+        same.learner.actor.layers[0].0.set(&same.learner.actor.layers[0].0.zeros_like().unwrap()).unwrap();
+        restore_params(&st, &same).unwrap();
+        assert_eq!(same.learner.actor.to_vecs().unwrap(), saved.learner.actor.to_vecs().unwrap());
+        let err = restore_params(&st, &base_ac(32)).unwrap_err().to_string();
+        assert!(err.contains("checkpoint tensor actor.0 holds 352 values") && err.contains("[32, 22]"), "{err}");
+        std::fs::remove_file(&path).unwrap();
+    }
 }

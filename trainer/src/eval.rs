@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use acssil_core::env::Task;
-use acssil_core::learn::agent::evaluate_with;
+use acssil_core::learn::eval::evaluate_with;
 use acssil_core::rollout::Driver;
 use anyhow::Context;
 use clap::Args;

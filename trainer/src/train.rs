@@ -8,7 +8,9 @@ use std::time::Instant;
 use acssil_core::config::{Config, DemoReplay, Method, KEEP_DEMOS_NEEDS_RECORDED, RETIRED_DEMO_TRANSITIONS};
 use acssil_core::demos::{DemoSet, StateDemos};
 use acssil_core::env::Task;
-use acssil_core::learn::agent::{evaluate, EpisodeOutcome, Trainer, UpdateStats};
+use acssil_core::learn::ddpg::UpdateStats;
+use acssil_core::learn::eval::evaluate;
+use acssil_core::learn::trainer::{EpisodeOutcome, Trainer};
 use anyhow::{bail, Context};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -199,7 +201,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 cfg.method.uses_demos().then(|| load_demos(cfg.task, demos_path.as_deref())).transpose()
             })?;
             if let Some(s) = args.steps {
-                trainer.agent.cfg.train.steps = s;
+                trainer.learner.cfg.train.steps = s;
             }
             if args.keep_demos && !trainer.cfg().replay.keep_demos {
                 let set = load_demos_with_actions(trainer.cfg().task, demos_path.as_deref())?;
@@ -298,7 +300,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         }
         let at_end = trainer.done();
         if step % cfg.train.eval_every == 0 || (at_end && step % cfg.train.eval_every != 0) {
-            let policy = trainer.agent.policy(step)?;
+            let policy = trainer.learner.policy(step)?;
             // Every evaluated policy is kept, so that a curve's swings can be re-measured on
             // more episodes afterwards (`acssil eval --policy DIR/policies/step-N.safetensors`).
             crate::write_atomically(
@@ -319,7 +321,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         }
     }
     bar.finish_and_clear();
-    let policy = trainer.agent.policy(trainer.env_steps)?;
+    let policy = trainer.learner.policy(trainer.env_steps)?;
     crate::write_atomically(&dir.join("policy.safetensors"), &acssil_core::io::policy::to_bytes(&policy)?)?;
     eprintln!(
         "{}: {} steps in {:.0} s, final eval {last_eval}; run folder {}",

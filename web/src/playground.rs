@@ -5,7 +5,7 @@
 use acssil_core::config::MatchSpace;
 use acssil_core::demos::{episode_seeds, StateDemos, STATES_PER_EPISODE};
 use acssil_core::env::{expert::Expert, Env, Task, MAX_STEPS};
-use acssil_core::learn::agent::eval_episode_seed;
+use acssil_core::learn::eval::eval_episode_seed;
 use acssil_core::learn::knn::{demo_keys, KnnBackend, Matcher};
 use acssil_core::learn::norm::{normalize_into, Normalizer};
 use acssil_core::learn::policy::Policy;

@@ -1,9 +1,14 @@
 //! The learner: DDPG + HER with state-only imitation (SSIL, AC-SSIL).
 
-pub mod agent;
+pub mod ddpg;
+pub mod error;
+pub mod eval;
 pub mod knn;
+pub mod labels;
+pub mod losses;
 pub mod mlp;
 pub mod norm;
 pub mod ops;
 pub mod policy;
 pub mod replay;
+pub mod trainer;

@@ -8,6 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::demos::{StateDemos, STATES_PER_EPISODE};
 use crate::env::{compute_reward, Task, MAX_STEPS};
 use crate::seed::Rng32;
 
@@ -24,6 +25,25 @@ pub struct Episode {
     pub g: Vec<f32>,
     /// [T, A]
     pub actions: Vec<f32>,
+}
+
+impl Episode {
+    /// Demo episode `e` in this layout (goals of steps 0..50; no actions).
+    pub fn demo_states(d: &StateDemos, e: usize) -> Episode {
+        Episode::from_demo_arrays(d.task, &d.observation, &d.achieved_goal, &d.desired_goal, e)
+    }
+
+    /// Episode `e` of flat [E, 51, ·] demo arrays, without actions; g is the first 50 goals.
+    pub fn from_demo_arrays(task: Task, observation: &[f32], achieved: &[f32], desired: &[f32], e: usize) -> Episode {
+        let o = task.obs_dim();
+        let s = STATES_PER_EPISODE;
+        Episode {
+            obs: observation[e * s * o..(e + 1) * s * o].to_vec(),
+            ag: achieved[e * s * 3..(e + 1) * s * 3].to_vec(),
+            g: desired[e * s * 3..(e * s + MAX_STEPS) * 3].to_vec(),
+            actions: vec![],
+        }
+    }
 }
 
 /// A sampled minibatch, row-major.

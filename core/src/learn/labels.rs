@@ -1,0 +1,113 @@
+//! Sources of the imitation term's action labels, decided once when the learner is built.
+//! SSIL's source holds `StateDemos`, which carry no actions: its labels can only come from
+//! the target actor at demo states (paper eq. 7).
+
+use candle_core::{Device, Tensor};
+
+use crate::config::{MatchSpace, SsilConfig};
+use crate::demos::StateDemos;
+use crate::env::GOAL_DIM;
+use crate::learn::error::{LearnError, Result};
+use crate::learn::knn::{demo_keys, Matcher};
+use crate::learn::mlp::Mlp;
+use crate::learn::norm::Normalizer;
+
+/// SSIL's pseudo labels: the demo states keyed in the learner's normalised space, and the
+/// k-NN search over them.
+pub struct SsilLabels {
+    demos: StateDemos,
+    matcher: Matcher,
+    cfg: SsilConfig,
+}
+
+impl SsilLabels {
+    /// Keys `demos` with the current normaliser statistics.
+    pub fn new(demos: StateDemos, cfg: &SsilConfig, obs_norm: &Normalizer, goal_norm: &Normalizer) -> SsilLabels {
+        let matcher = keyed_matcher(&demos, cfg, obs_norm, goal_norm);
+        SsilLabels { demos, matcher, cfg: cfg.clone() }
+    }
+
+    /// Re-keys the demo states in the current normalised space (the search index rebuilt).
+    pub fn rekey(&mut self, obs_norm: &Normalizer, goal_norm: &Normalizer) {
+        self.matcher = keyed_matcher(&self.demos, &self.cfg, obs_norm, goal_norm);
+    }
+
+    pub fn matcher(&self) -> &Matcher {
+        &self.matcher
+    }
+
+    /// Eq. 7: a_SSIL(s) = (1/K) Σ_{s_E ∈ kNN(s)} π'(s_E), with the target actor and no
+    /// gradient, for each batch of normalised [o, g] rows in `batches`. One target-actor
+    /// forward covers every batch, over the distinct neighbours only (many queries share demo
+    /// states), and seconds spent in the k-NN search come back beside.
+    pub fn labels(
+        &self,
+        target_actor: &Mlp,
+        batches: &[&[f32]],
+        now: &dyn Fn() -> f64,
+        device: &Device,
+    ) -> Result<(Vec<Tensor>, f64)> {
+        let matcher = &self.matcher;
+        let task = self.demos.task;
+        let d = task.obs_dim() + GOAL_DIM;
+        let o = task.obs_dim();
+        let k = self.cfg.k_neighbours.min(matcher.len());
+        if k == 0 {
+            return Err(LearnError::Config("SSIL needs at least one demo state to match".into()));
+        }
+        let obs_only = self.cfg.match_space == MatchSpace::Obs;
+        // One search for every batch's queries.
+        let t0 = now();
+        let keys: Vec<f32> = if obs_only {
+            batches.iter().flat_map(|rows| rows.chunks_exact(d)).flat_map(|row| row[..o].to_vec()).collect()
+        } else {
+            batches.concat()
+        };
+        let mut neighbours = matcher.nearest_batch(&keys, k).into_iter();
+        let knn = now() - t0;
+        // Rows fed to the target actor, and for each batch the row of every (query, neighbour).
+        let (mut x, mut rows) = (vec![], 0usize);
+        let mut row_of_demo = vec![u32::MAX; matcher.len()];
+        let mut gathers = vec![];
+        for inputs in batches {
+            let mut gather = Vec::with_capacity(inputs.len() / d * k);
+            for (query, nn) in inputs.chunks_exact(d).zip(neighbours.by_ref()) {
+                for (_, j) in nn {
+                    if obs_only {
+                        // Keys hold only the observation; the label is for the query's goal,
+                        // so each (query, neighbour) is its own row.
+                        x.extend_from_slice(matcher.key(j));
+                        x.extend_from_slice(&query[o..]);
+                    } else if row_of_demo[j] == u32::MAX {
+                        row_of_demo[j] = rows as u32;
+                        x.extend_from_slice(matcher.key(j));
+                    } else {
+                        gather.push(row_of_demo[j]);
+                        continue;
+                    }
+                    gather.push(rows as u32);
+                    rows += 1;
+                }
+            }
+            gathers.push(gather);
+        }
+        let x = Tensor::from_vec(x, (rows, d), device)?;
+        let actions = target_actor.forward_frozen(&x)?.tanh()?.detach();
+        let labels = gathers
+            .into_iter()
+            .map(|gather| {
+                let b = gather.len() / k;
+                let index = Tensor::from_vec(gather, b * k, device)?;
+                Ok(actions.index_select(&index, 0)?.reshape((b, k, task.act_dim()))?.mean(1)?)
+            })
+            .collect::<Result<_>>()?;
+        Ok((labels, knn))
+    }
+}
+
+fn keyed_matcher(demos: &StateDemos, cfg: &SsilConfig, obs_norm: &Normalizer, goal_norm: &Normalizer) -> Matcher {
+    let (om, os) = obs_norm.stats_f32();
+    let (gm, gs) = goal_norm.stats_f32();
+    let (keys, dim) = demo_keys(demos, (&om, &os), (&gm, &gs), cfg.match_space);
+    Matcher::new(keys, dim, cfg.knn)
+}

@@ -1,0 +1,182 @@
+//! The training loop's state and its episode: roll out, store, update the normalisers, then
+//! the gradient iterations. Everything here is what a checkpoint holds.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::demos::{DemoSet, StateDemos};
+use crate::env::{Env, MAX_STEPS};
+use crate::learn::ddpg::{Ddpg, UpdateStats};
+use crate::learn::error::{LearnError, Result};
+use crate::learn::replay::{Episode, Replay};
+use crate::seed::{stream, Rng32, Stream};
+
+/// Random streams of a run (all of them checkpointed).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Streams {
+    pub env: Rng32,
+    pub noise: Rng32,
+    pub replay: Rng32,
+    pub actions: Rng32,
+    pub norm: Rng32,
+}
+
+impl Streams {
+    pub fn new(seed: u64) -> Streams {
+        Streams {
+            env: stream(seed, Stream::Env),
+            noise: stream(seed, Stream::Noise),
+            replay: stream(seed, Stream::Replay),
+            actions: stream(seed, Stream::Actions),
+            norm: stream(seed, Stream::Norm),
+        }
+    }
+}
+
+/// What one training episode did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EpisodeOutcome {
+    pub success: bool,
+    pub episode_return: f32,
+    /// Mean over the episode's gradient iterations (None in the seed phase).
+    pub update: Option<UpdateStats>,
+    pub updates: usize,
+    /// Seconds spent rolling out and updating (by the caller's clock).
+    pub rollout_seconds: f64,
+    pub update_seconds: f64,
+}
+
+/// The training loop's state: everything a checkpoint must hold.
+pub struct Trainer {
+    pub learner: Ddpg,
+    pub replay: Replay,
+    pub streams: Streams,
+    pub env_steps: u64,
+    pub episodes: u64,
+    env: Env,
+}
+
+impl Trainer {
+    pub fn new(cfg: &Config, demos: Option<StateDemos>) -> Result<Trainer> {
+        Ok(Trainer {
+            learner: Ddpg::new(cfg, demos)?,
+            replay: Replay::new(cfg.task, cfg.replay.capacity),
+            streams: Streams::new(cfg.seed),
+            env_steps: 0,
+            episodes: 0,
+            env: Env::new(cfg.task),
+        })
+    }
+
+    pub fn cfg(&self) -> &Config {
+        &self.learner.cfg
+    }
+
+    /// `replay.demos = "recorded"`: stores every demo episode, actions included, in
+    /// the replay buffer before training, as DEX's `init_buffer` does. A method without SSIL
+    /// has not seen the demo states yet, so they enter its normalisers here, once.
+    pub fn store_demo_transitions(&mut self, set: &DemoSet) -> Result<()> {
+        if set.task != self.cfg().task {
+            return Err(LearnError::DemoTask { expected: self.cfg().task, found: set.task });
+        }
+        let actions = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
+        let a = set.task.act_dim();
+        let mut norm_rng = stream(self.cfg().seed, Stream::Demos);
+        for e in 0..set.episodes {
+            let mut ep = Episode::from_demo_arrays(set.task, &set.observation, &set.achieved_goal, &set.desired_goal, e);
+            ep.actions = actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a].to_vec();
+            self.replay.store(&ep, &mut self.streams.replay);
+            if !self.cfg().method.uses_demos() {
+                self.learner.update_normalizers(&ep, &mut norm_rng);
+            }
+        }
+        if self.cfg().replay.keep_demos {
+            self.replay.pin(set.episodes).map_err(LearnError::Config)?;
+        }
+        self.learner.rekey();
+        Ok(())
+    }
+
+    /// Switches `replay.keep_demos` on in a resumed `recorded` run whose buffer has not yet
+    /// replaced an episode: the run then goes on as one with `keep_demos` from the start
+    /// would have (pinning changes nothing until the first replacement). `set` is the run's
+    /// demo file; its episodes must be the first ones in the buffer.
+    pub fn keep_demos_from_now(&mut self, set: &DemoSet) -> Result<()> {
+        if self.cfg().replay.demos != crate::config::DemoReplay::Recorded {
+            return Err(LearnError::Config(crate::config::KEEP_DEMOS_NEEDS_RECORDED.into()));
+        }
+        if self.replay.stored != self.replay.size as u64 {
+            return Err(LearnError::Config(format!(
+                "replay.keep_demos can be switched on only before the buffer first replaces an episode; \
+                 this checkpoint (env step {}) has replaced {}",
+                self.env_steps,
+                self.replay.stored - self.replay.size as u64
+            )));
+        }
+        let n = set.episodes * MAX_STEPS * set.task.act_dim();
+        let actions = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
+        if set.task != self.cfg().task || self.replay.actions.get(..n) != Some(&actions[..n]) {
+            return Err(LearnError::Config("the buffer does not start with this demo file's episodes".into()));
+        }
+        self.replay.pin(set.episodes).map_err(LearnError::Config)?;
+        self.learner.cfg.replay.keep_demos = true;
+        Ok(())
+    }
+
+    /// One episode: roll out (random in the seed phase, else π + noise), store, update the
+    /// normalisers and the matcher, then the gradient iterations.
+    pub fn train_episode(&mut self, now: &dyn Fn() -> f64) -> Result<EpisodeOutcome> {
+        let task = self.cfg().task;
+        let seed_phase = self.episodes < self.cfg().train.seed_episodes;
+        let policy = self.learner.policy(self.env_steps)?;
+        let sigma = self.cfg().ddpg.noise_eps;
+        let t0 = now();
+        let mut obs = self.env.reset(self.streams.env.next_u64());
+        let mut ep = Episode::default();
+        let mut out = EpisodeOutcome::default();
+        for _ in 0..MAX_STEPS {
+            ep.obs.extend_from_slice(&obs.observation);
+            ep.ag.extend_from_slice(&obs.achieved_goal);
+            ep.g.extend_from_slice(&obs.desired_goal);
+            let action: Vec<f32> = if seed_phase {
+                (0..task.act_dim()).map(|_| self.streams.actions.uniform(-1.0, 1.0)).collect()
+            } else {
+                policy.explore(&obs.observation, &obs.desired_goal, sigma, &mut self.streams.noise)
+            };
+            let step = self.env.step(&action).expect("actions are clipped and finite");
+            ep.actions.extend_from_slice(&action);
+            out.episode_return += step.reward;
+            out.success = step.success;
+            obs = step.obs;
+        }
+        ep.obs.extend_from_slice(&obs.observation);
+        ep.ag.extend_from_slice(&obs.achieved_goal);
+        self.replay.store(&ep, &mut self.streams.replay);
+        self.learner.update_normalizers(&ep, &mut self.streams.norm);
+        self.learner.rekey();
+        self.env_steps += MAX_STEPS as u64;
+        self.episodes += 1;
+        let t1 = now();
+        out.rollout_seconds = t1 - t0;
+        if !seed_phase {
+            let n = self.cfg().train.updates_per_episode;
+            let mut sum = UpdateStats::default();
+            for _ in 0..n {
+                let s = self.learner.update(&self.replay, &mut self.streams.replay, self.env_steps, now)?;
+                sum.critic_loss += s.critic_loss / n as f32;
+                sum.actor_loss += s.actor_loss / n as f32;
+                sum.q_mean += s.q_mean / n as f32;
+                sum.ssil_distance += s.ssil_distance / n as f32;
+                sum.knn_seconds += s.knn_seconds;
+            }
+            out.update = (n > 0).then_some(sum);
+            out.updates = n;
+        }
+        out.update_seconds = now() - t1;
+        Ok(out)
+    }
+
+    pub fn done(&self) -> bool {
+        self.env_steps >= self.cfg().train.steps
+    }
+}
