@@ -12,8 +12,8 @@ steps=${STEPS:-3000}
 task=${TASK:-needle-regrasp}
 scratch=$(mktemp -d)
 trap 'rm -rf "$scratch"' EXIT
-# The methods as `train --help` lists them ("--method <METHOD>  a, b or c (default c)").
-methods=${METHODS:-$("$bin" train --help | sed -n 's/.*--method <METHOD> *\(.*\) (default.*/\1/p' | sed 's/,\| or / /g')}
+# Every method, as `train --help` lists them ("[possible values: a, b, c]").
+methods=${METHODS:-$("$bin" train --help | sed -n 's/.*\[possible values: \(.*\)\]/\1/p' | head -1 | tr -d ',')}
 for demos in recorded none; do
   for method in $methods; do
     out=$scratch/$method-$demos

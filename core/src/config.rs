@@ -39,7 +39,10 @@ impl core::str::FromStr for Method {
         Method::ALL
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| format!("unknown method '{s}'; valid methods: base-ac, actor-ssil, ac-ssil"))
+            .ok_or_else(|| {
+                let names: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+                format!("unknown method '{s}'; valid methods: {}", names.join(", "))
+            })
     }
 }
 

@@ -70,8 +70,8 @@ fn env_bench(args: EnvBenchArgs) -> anyhow::Result<()> {
 
 #[derive(Args)]
 pub struct UpdateBenchArgs {
-    /// Methods to time (all three when left out).
-    #[arg(long)]
+    /// The method to time (every one when left out).
+    #[arg(long, value_parser = crate::method_parser())]
     method: Option<acssil_core::config::Method>,
     #[arg(long, default_value = "needle-pick")]
     task: Task,

@@ -72,6 +72,15 @@ fn keep_freed_memory() {
 
 /// Writes `bytes` to `path` through a temporary file and a rename, so a crash never leaves a
 /// half-written file under the real name.
+/// `--method`'s parser: the names of `Method::ALL`, which clap lists in `--help` and in its
+/// refusal of any other name.
+pub fn method_parser() -> impl clap::builder::TypedValueParser<Value = acssil_core::config::Method> {
+    use clap::builder::TypedValueParser;
+    use acssil_core::config::Method;
+    clap::builder::PossibleValuesParser::new(Method::ALL.map(Method::name))
+        .map(|name| name.parse::<Method>().expect("a name of Method::ALL"))
+}
+
 pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
     use anyhow::Context;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -22,8 +22,8 @@ pub struct TrainArgs {
     /// Task (default needle-pick).
     #[arg(long)]
     task: Option<Task>,
-    /// base-ac, actor-ssil or ac-ssil (default ac-ssil).
-    #[arg(long)]
+    /// Method (default ac-ssil).
+    #[arg(long, value_parser = crate::method_parser())]
     method: Option<Method>,
     /// Master seed (default 1).
     #[arg(long)]

@@ -109,7 +109,7 @@ fn bad_input_is_refused_with_exit_2() {
         assert!(err.contains(needle), "{args:?}: {err}");
     };
     let d = fresh_dir("bad");
-    expect_2(&["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()], "valid methods: base-ac, actor-ssil, ac-ssil");
+    expect_2(&["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()], "[possible values: base-ac, actor-ssil, ac-ssil]");
     expect_2(&["train", "--set", "ssil.k_nieghbours=3", "--out", d.to_str().unwrap()], "unknown config key 'k_nieghbours'");
     expect_2(&["train", "--set", "nope.x=1", "--out", d.to_str().unwrap()], "unknown config section 'nope'");
     expect_2(&["train", "--set", "ddpg.gamma=fast", "--out", d.to_str().unwrap()], "ddpg.gamma=fast");
