@@ -143,7 +143,7 @@ mod tests {
         save(&path, &saved, 0).unwrap();
         let bytes = std::fs::read(&path).unwrap();
         let st = SafeTensors::deserialize(&bytes).unwrap();
-        let mut same = base_ac(16);
+        let same = base_ac(16);
         same.learner.actor.layers[0].0.set(&same.learner.actor.layers[0].0.zeros_like().unwrap()).unwrap();
         restore_params(&st, &same).unwrap();
         assert_eq!(same.learner.actor.to_vecs().unwrap(), saved.learner.actor.to_vecs().unwrap());
