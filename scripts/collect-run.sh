@@ -19,7 +19,7 @@ unseen() { OMP_NUM_THREADS=1 taskset -c "$core" "$bin" eval --policy "$1" --task
 unseen "$run/policy.safetensors" > "$dest/unseen-eval.json"
 {
   echo "step,unseen_success_rate_50"
-  for p in $(ls "$run"/policies/step-*.safetensors | sort -t- -k2 -n); do
+  for p in $(ls -v "$run"/policies/step-*.safetensors); do
     step=$(basename "$p" .safetensors); step=${step#step-}
     echo "$step,$(unseen "$p" | python3 -c 'import json, sys; print(json.load(sys.stdin)["success_rate"])')"
   done
