@@ -12,6 +12,9 @@ config.toml; a group whose runs disagree on the setting is refused.
 logger's eval.csv, success over its 20 eval episodes at each evaluation).
 --commands: each run's command line (from run.json, the binary named `acssil`, --out left
 out) and the revision its binary was built from.
+--readme FILE: rewrites, in FILE, the first table under each of the headings "## Commands",
+"## Curves (20 episodes)", "## Curves (each evaluated policy over 50 unseen episodes)" and
+"## Final success" with the --commands, plain, --unseen and --summary tables of the runs.
 """
 import json
 import csv
@@ -112,9 +115,42 @@ def seed_cells(named):
     return f"{per_seed} | {statistics.mean(values):.2f} | {statistics.pstdev(values):.2f}"
 
 
+def readme(path, runs):
+    """Replaces the table under each known heading of `path` with a fresh one."""
+    import contextlib
+    import io
+
+    tables = {
+        "## Commands": commands_table,
+        "## Curves (20 episodes)": curves_table,
+        "## Curves (each evaluated policy over 50 unseen episodes)": lambda r: curves_table(r, unseen_curve),
+        "## Final success": summary_table,
+    }
+    lines = Path(path).read_text().split("\n")
+    out, i = [], 0
+    while i < len(lines):
+        out.append(lines[i])
+        make = tables.get(lines[i])
+        i += 1
+        if make is None:
+            continue
+        while i < len(lines) and not lines[i].startswith("|"):
+            out.append(lines[i])
+            i += 1
+        while i < len(lines) and lines[i].startswith("|"):
+            i += 1
+        text = io.StringIO()
+        with contextlib.redirect_stdout(text):
+            make(runs)
+        out.extend(text.getvalue().rstrip("\n").split("\n"))
+    Path(path).write_text("\n".join(out))
+
+
 if __name__ == "__main__":
     args = sys.argv[1:]
-    if args and args[0] == "--summary":
+    if args and args[0] == "--readme":
+        readme(args[1], args[2:])
+    elif args and args[0] == "--summary":
         summary_table(args[1:])
     elif args and args[0] == "--commands":
         commands_table(args[1:])

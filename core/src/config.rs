@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::learn::knn::KnnBackend;
 
-/// Which learner: a baseline is a switch on one update, never a second copy.
+/// Which learner: each method is an option of its backbone, decided once at construction.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
@@ -15,21 +15,64 @@ pub enum Method {
     ActorSsil,
     /// SSIL on actor and critic (paper eq. 8, 9).
     AcSsil,
+    /// BC on demo batches with the Q-filter (Nair et al. 2018, as the DEX code writes it).
+    Ddpgbc,
+    /// 2,000 actor BC pre-training steps, then DDPGBC without the Q-filter.
+    Col,
+    /// Softmin-weighted k-NN propagation of demo actions into actor and critic.
+    Dex,
+    /// α d(π(s_E), a_E) on demo batches added to the actor loss (the paper's analysis baseline).
+    AcBc,
+    /// The critic target shaped by the distance to the nearest demo transition (SEABO-like).
+    AcStd,
+}
+
+/// What a method reads of the demonstrations (besides what `replay.demos` stores).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Guidance {
+    /// Nothing.
+    None,
+    /// States and goals only: the learner is built from `StateDemos`, which has no actions.
+    StateOnly,
+    /// States with their recorded actions.
+    Actions,
 }
 
 impl Method {
-    pub const ALL: [Method; 3] = [Method::BaseAc, Method::ActorSsil, Method::AcSsil];
+    pub const ALL: [Method; 8] = [
+        Method::BaseAc,
+        Method::ActorSsil,
+        Method::AcSsil,
+        Method::Ddpgbc,
+        Method::Col,
+        Method::Dex,
+        Method::AcBc,
+        Method::AcStd,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Method::BaseAc => "base-ac",
             Method::ActorSsil => "actor-ssil",
             Method::AcSsil => "ac-ssil",
+            Method::Ddpgbc => "ddpgbc",
+            Method::Col => "col",
+            Method::Dex => "dex",
+            Method::AcBc => "ac-bc",
+            Method::AcStd => "ac-std",
+        }
+    }
+
+    pub fn guidance(self) -> Guidance {
+        match self {
+            Method::BaseAc => Guidance::None,
+            Method::ActorSsil | Method::AcSsil | Method::AcStd => Guidance::StateOnly,
+            Method::Ddpgbc | Method::Col | Method::Dex | Method::AcBc => Guidance::Actions,
         }
     }
 
     pub fn uses_demos(self) -> bool {
-        self != Method::BaseAc
+        self.guidance() != Guidance::None
     }
 }
 
@@ -184,6 +227,28 @@ fn retired_demo_transitions<'de, D: serde::Deserializer<'de>>(_: D) -> Result<()
     Err(serde::de::Error::custom(RETIRED_DEMO_TRANSITIONS))
 }
 
+/// The demo-guided baselines on the DDPG backbone (`../shared/spec/surrol-dex-reference.md`
+/// §3.2, §4; `ac-ssil.md`, the table of methods).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GuidanceConfig {
+    /// w, the weight of the demo term: DDPGBC, CoL, AC-BC and DEX (the DEX code's
+    /// `aux_weight`), and AC-STD's α.
+    pub weight: f32,
+    /// CoL's actor-only BC steps on demo batches before the first online update.
+    pub col_pretrain_steps: usize,
+    /// DEX's neighbours among the demo minibatch.
+    pub dex_k: usize,
+    /// DEX and AC-STD clamp their critic targets to [-critic_clip, 0].
+    pub critic_clip: f32,
+}
+
+impl Default for GuidanceConfig {
+    fn default() -> Self {
+        GuidanceConfig { weight: 5.0, col_pretrain_steps: 2000, dex_k: 5, critic_clip: 500.0 }
+    }
+}
+
 /// Replay and hindsight relabelling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -250,6 +315,7 @@ pub struct Config {
     pub seed: u64,
     pub ddpg: DdpgConfig,
     pub ssil: SsilConfig,
+    pub guidance: GuidanceConfig,
     pub replay: ReplayConfig,
     pub train: TrainConfig,
 }
@@ -262,6 +328,7 @@ impl Default for Config {
             seed: 1,
             ddpg: DdpgConfig::default(),
             ssil: SsilConfig::default(),
+            guidance: GuidanceConfig::default(),
             replay: ReplayConfig::default(),
             train: TrainConfig::default(),
         }

@@ -69,6 +69,39 @@ impl DemoSet {
     }
 }
 
+/// What a learner is given of the demonstrations: by its method's guidance, never more.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LearnerDemos {
+    /// Methods without demo guidance.
+    None,
+    /// State-only methods: the view without an action field.
+    States(StateDemos),
+    /// Action-based methods: a set whose actions are present (checked when it is made).
+    Actions(DemoSet),
+}
+
+impl LearnerDemos {
+    /// The part of `set` that `method` may read: nothing, the state-only view, or the set
+    /// with its actions (refused when it has none).
+    pub fn for_method(method: crate::config::Method, set: DemoSet) -> Result<LearnerDemos, crate::learn::error::LearnError> {
+        use crate::config::Guidance;
+        match method.guidance() {
+            Guidance::None => Ok(LearnerDemos::None),
+            Guidance::StateOnly => Ok(LearnerDemos::States(set.into_state_only())),
+            Guidance::Actions if set.action.is_some() => Ok(LearnerDemos::Actions(set)),
+            Guidance::Actions => Err(crate::learn::error::LearnError::DemoActionsNeeded(method)),
+        }
+    }
+
+    pub fn task(&self) -> Option<Task> {
+        match self {
+            LearnerDemos::None => None,
+            LearnerDemos::States(d) => Some(d.task),
+            LearnerDemos::Actions(d) => Some(d.task),
+        }
+    }
+}
+
 /// Why collection stopped short.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum CollectError {

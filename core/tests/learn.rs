@@ -2,7 +2,7 @@
 //! and a probe problem that DDPG must solve.
 
 use acssil_core::config::{ActionDistance, Config, Method};
-use acssil_core::demos::collect;
+use acssil_core::demos::{collect, LearnerDemos};
 use acssil_core::env::{Task, MAX_STEPS};
 use acssil_core::learn::ddpg::Ddpg;
 use acssil_core::learn::losses::{action_distance, actor_loss, critic_target};
@@ -72,7 +72,7 @@ fn small_config(task: Task, method: Method) -> Config {
 fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
     let task = Task::NeedlePick;
     let demos = collect(task, 4, 2, false, &mut |_, _| {}).unwrap().into_state_only();
-    let learner = Ddpg::new(&small_config(task, Method::AcSsil), Some(demos)).unwrap();
+    let learner = Ddpg::new(&small_config(task, Method::AcSsil), LearnerDemos::States(demos)).unwrap();
     let matcher = learner.matcher().unwrap();
     assert_eq!(matcher.len(), 4 * 51);
     let mut rng = Rng32::from_seed(1);
@@ -106,10 +106,10 @@ fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
 
 #[test]
 fn methods_that_need_demos_refuse_to_start_without_them() {
-    assert!(Ddpg::new(&small_config(Task::NeedlePick, Method::AcSsil), None).is_err());
-    assert!(Ddpg::new(&small_config(Task::NeedlePick, Method::BaseAc), None).is_ok());
+    assert!(Ddpg::new(&small_config(Task::NeedlePick, Method::AcSsil), LearnerDemos::None).is_err());
+    assert!(Ddpg::new(&small_config(Task::NeedlePick, Method::BaseAc), LearnerDemos::None).is_ok());
     let demos = collect(Task::GauzeRetrieve, 1, 2, false, &mut |_, _| {}).unwrap().into_state_only();
-    let err = Ddpg::new(&small_config(Task::NeedlePick, Method::ActorSsil), Some(demos)).err().unwrap();
+    let err = Ddpg::new(&small_config(Task::NeedlePick, Method::ActorSsil), LearnerDemos::States(demos)).err().unwrap();
     assert!(err.to_string().contains("gauze-retrieve"), "{err}");
 }
 
@@ -124,7 +124,7 @@ fn ddpg_solves_a_probe_problem() {
     cfg.ddpg.batch_size = 64;
     cfg.ddpg.action_l2 = 0.0;
     cfg.replay.her_future_p = 0.0;
-    let mut learner = Ddpg::new(&cfg, None).unwrap();
+    let mut learner = Ddpg::new(&cfg, LearnerDemos::None).unwrap();
     let mut replay = Replay::new(task, 100_000);
     let mut rng = Rng32::from_seed(11);
     for _ in 0..40 {
@@ -167,7 +167,7 @@ fn same_seed_same_updates() {
         let mut cfg = small_config(Task::NeedlePick, Method::AcSsil);
         cfg.train.seed_episodes = 2;
         cfg.train.updates_per_episode = 3;
-        let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, Some(demos)).unwrap();
+        let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, LearnerDemos::States(demos)).unwrap();
         let mut out = vec![];
         for _ in 0..4 {
             out.push(format!("{:?}", t.train_episode(&|| 0.0).unwrap().update));
@@ -184,7 +184,7 @@ fn demo_transitions_enter_the_replay_with_their_actions() {
     let set = collect(Task::NeedlePick, 3, 2, true, &mut |_, _| {}).unwrap();
     let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
     cfg.replay.demos = acssil_core::config::DemoReplay::Recorded;
-    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, None).unwrap();
+    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, LearnerDemos::None).unwrap();
     let before = t.learner.obs_norm.stats_f32();
     t.store_demo_transitions(&set).unwrap();
     assert_eq!(t.replay.size, 3);
@@ -213,7 +213,7 @@ fn kept_demos_survive_a_full_buffer() {
         cfg.replay.capacity = 5 * MAX_STEPS; // 3 demo episodes + 2 agent slots
         cfg.replay.keep_demos = keep;
         cfg.train.seed_episodes = 12;
-        let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, None).unwrap();
+        let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, LearnerDemos::None).unwrap();
         t.store_demo_transitions(&set).unwrap();
         for _ in 0..12 {
             t.train_episode(&|| 0.0).unwrap();
@@ -229,7 +229,7 @@ fn kept_demos_survive_a_full_buffer() {
     let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
     cfg.replay.capacity = 3 * MAX_STEPS;
     cfg.replay.keep_demos = true;
-    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, None).unwrap();
+    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, LearnerDemos::None).unwrap();
     let err = t.store_demo_transitions(&set).err().unwrap();
     assert!(err.to_string().contains("raise replay.capacity"), "{err}");
 }

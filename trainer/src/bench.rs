@@ -94,8 +94,8 @@ fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]
     }
     cfg.train.seed_episodes = 40;
     cfg.train.updates_per_episode = 0;
-    let demos = crate::train::load_demos(task, None)?;
-    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, Some(demos))?;
+    let (_, demos) = crate::train::run_demos(&cfg, None)?;
+    let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, demos)?;
     for _ in 0..40 {
         t.train_episode(&|| 0.0)?;
     }

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use acssil_core::config::Config;
-use acssil_core::demos::StateDemos;
+use acssil_core::demos::LearnerDemos;
 use acssil_core::io::write_f32_tensors;
 use acssil_core::learn::trainer::{Streams, Trainer};
 use acssil_core::learn::norm::Normalizer;
@@ -92,7 +92,7 @@ fn read(st: &SafeTensors<'_>, name: &str) -> anyhow::Result<Vec<f32>> {
 /// Returns the trainer and the number of metrics.csv lines the checkpoint covers.
 pub fn load(
     path: &Path,
-    demos: impl FnOnce(&Config) -> anyhow::Result<Option<StateDemos>>,
+    demos: impl FnOnce(&Config) -> anyhow::Result<LearnerDemos>,
 ) -> anyhow::Result<(Trainer, usize)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
     let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("checkpoint {}: {e}", path.display()))?;
@@ -131,7 +131,7 @@ mod tests {
     fn base_ac(hidden: usize) -> Trainer {
         let mut cfg = Config { method: Method::BaseAc, ..Default::default() };
         cfg.ddpg.hidden = hidden;
-        Trainer::new(&cfg, None).unwrap()
+        Trainer::new(&cfg, LearnerDemos::None).unwrap()
     }
 
     /// Parameters come back by name, and a tensor of another size is refused by name

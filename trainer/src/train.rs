@@ -5,8 +5,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use acssil_core::config::{Config, DemoReplay, Method, KEEP_DEMOS_NEEDS_RECORDED, RETIRED_DEMO_TRANSITIONS};
-use acssil_core::demos::{DemoSet, StateDemos};
+use acssil_core::config::{Config, DemoReplay, Guidance, Method, KEEP_DEMOS_NEEDS_RECORDED, RETIRED_DEMO_TRANSITIONS};
+use acssil_core::demos::{DemoSet, LearnerDemos, StateDemos};
 use acssil_core::env::Task;
 use acssil_core::learn::ddpg::UpdateStats;
 use acssil_core::learn::eval::evaluate;
@@ -63,6 +63,22 @@ pub fn load_demos(task: Task, path: Option<&Path>) -> anyhow::Result<StateDemos>
 fn load_demos_with_actions(task: Task, path: Option<&Path>) -> anyhow::Result<DemoSet> {
     let (path, bytes) = read_demo_file(task, path)?;
     acssil_core::io::demos::load_demo_set(&bytes, task).with_context(|| format!("demos {}", path.display()))
+}
+
+/// What a run reads of the demo file, in one read: the set with its actions where
+/// `replay.demos = "recorded"` stores them, and the method's view (`LearnerDemos::for_method`).
+/// A state-only method under `none` opens the file through the state-only type alone.
+pub fn run_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<(Option<DemoSet>, LearnerDemos)> {
+    let recorded = cfg.replay.demos == DemoReplay::Recorded;
+    match cfg.method.guidance() {
+        Guidance::None if !recorded => Ok((None, LearnerDemos::None)),
+        Guidance::StateOnly if !recorded => Ok((None, LearnerDemos::States(load_demos(cfg.task, path)?))),
+        _ => {
+            let set = load_demos_with_actions(cfg.task, path)?;
+            let view = LearnerDemos::for_method(cfg.method, set.clone())?;
+            Ok((recorded.then_some(set), view))
+        }
+    }
 }
 
 fn read_demo_file(task: Task, path: Option<&Path>) -> anyhow::Result<(PathBuf, Vec<u8>)> {
@@ -197,9 +213,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 &std::fs::read_to_string(dir.join("run.json")).with_context(|| format!("{} is not a run folder", dir.display()))?,
             )?;
             let demos_path = run["demos"].as_str().map(PathBuf::from);
-            let (mut trainer, rows) = checkpoint::load(&dir.join("checkpoint.safetensors"), |cfg| {
-                cfg.method.uses_demos().then(|| load_demos(cfg.task, demos_path.as_deref())).transpose()
-            })?;
+            let (mut trainer, rows) =
+                checkpoint::load(&dir.join("checkpoint.safetensors"), |cfg| Ok(run_demos(cfg, demos_path.as_deref())?.1))?;
             if let Some(s) = args.steps {
                 trainer.learner.cfg.train.steps = s;
             }
@@ -223,16 +238,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             if dir.join("checkpoint.safetensors").exists() || dir.join("metrics.csv").exists() {
                 bail!("{} already holds a run; continue it with --resume {0}, or pick another --out", dir.display());
             }
-            // One read of the demo file: under `recorded` it carries the actions too, and the
-            // SSIL methods get its state-only view.
-            let with_actions = (cfg.replay.demos == DemoReplay::Recorded)
-                .then(|| load_demos_with_actions(cfg.task, args.demos.as_deref()))
-                .transpose()?;
-            let demos = match (&with_actions, cfg.method.uses_demos()) {
-                (_, false) => None,
-                (Some(set), true) => Some(set.clone().into_state_only()),
-                (None, true) => Some(load_demos(cfg.task, args.demos.as_deref())?),
-            };
+            let (with_actions, demos) = run_demos(&cfg, args.demos.as_deref())?;
             let mut trainer = Trainer::new(&cfg, demos)?;
             if let Some(set) = &with_actions {
                 trainer.store_demo_transitions(set)?;

@@ -100,6 +100,46 @@ fn exported_policy_reads_the_same_in_python() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("100 actions agree"));
 }
 
+/// The baselines from the command line: DEX (her_seq batches, a demo buffer) and CoL (BC
+/// pre-training before the first update) resume exactly; an action-based method refuses a
+/// state-only demo file, naming itself.
+#[test]
+fn baselines_resume_exactly_and_refuse_state_only_demos() {
+    for method in ["dex", "col"] {
+        let a = fresh_dir(&format!("{method}-a"));
+        let o = train(&a, "600", method);
+        assert!(o.status.success(), "{method}: {}", String::from_utf8_lossy(&o.stderr));
+        let c = fresh_dir(&format!("{method}-c"));
+        assert!(train(&c, "400", method).status.success());
+        let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
+        assert!(o.status.success(), "{method}: {}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "{method}: resumed run diverged");
+        let config = std::fs::read_to_string(a.join("config.toml")).unwrap();
+        assert!(config.contains(&format!("method = \"{method}\"")) && config.contains("[guidance]"), "{config}");
+    }
+    let d = fresh_dir("state-only");
+    std::fs::create_dir_all(&d).unwrap();
+    let file = d.join("demos.safetensors");
+    let o = acssil(&["demos", "--task", "needle-pick", "--episodes", "2", "--state-only", "--out", file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = d.join("run");
+    let o = acssil(&[
+        "train", "--task", "needle-pick", "--method", "ddpgbc", "--demos", file.to_str().unwrap(),
+        "--set", "replay.demos=\"none\"", "--out", out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("method ddpgbc learns from demonstrated actions") && err.contains("state-only"), "{err}");
+    // The same file serves a state-only method.
+    let mut args = vec![
+        "train", "--task", "needle-pick", "--method", "ac-std", "--demos", file.to_str().unwrap(),
+        "--set", "replay.demos=\"none\"", "--steps", "200", "--out", out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(TINY);
+    let o = acssil(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 #[test]
 fn bad_input_is_refused_with_exit_2() {
     let expect_2 = |args: &[&str], needle: &str| {
@@ -109,7 +149,7 @@ fn bad_input_is_refused_with_exit_2() {
         assert!(err.contains(needle), "{args:?}: {err}");
     };
     let d = fresh_dir("bad");
-    expect_2(&["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()], "[possible values: base-ac, actor-ssil, ac-ssil]");
+    expect_2(&["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()], "[possible values: base-ac, actor-ssil, ac-ssil, ddpgbc, col, dex, ac-bc, ac-std]");
     expect_2(&["train", "--set", "ssil.k_nieghbours=3", "--out", d.to_str().unwrap()], "unknown config key 'k_nieghbours'");
     expect_2(&["train", "--set", "nope.x=1", "--out", d.to_str().unwrap()], "unknown config section 'nope'");
     expect_2(&["train", "--set", "ddpg.gamma=fast", "--out", d.to_str().unwrap()], "ddpg.gamma=fast");

@@ -1,21 +1,28 @@
 //! The DDPG + HER backbone (paper §III) and the methods built on it as options of one struct:
-//! Base AC, Actor-SSIL and AC-SSIL (eq. 7-9; `../shared/spec/ac-ssil.md`). The imitation
-//! term is decided once, at construction, from the method.
+//! Base AC, Actor-SSIL and AC-SSIL (eq. 7-9; `../shared/spec/ac-ssil.md`), and the
+//! demo-guided baselines DDPGBC, CoL, DEX, AC-BC and AC-STD as the DEX code writes them
+//! (`../shared/spec/surrol-dex-reference.md` §4). The imitation term is decided once, at
+//! construction, from the method.
 
 use candle_core::{Device, Tensor, Var};
 
-use crate::config::{Config, Method};
-use crate::demos::StateDemos;
+use crate::config::{ActionDistance, Config, Guidance, Method};
+use crate::demos::LearnerDemos;
 use crate::env::{Task, GOAL_DIM, MAX_STEPS};
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::knn::Matcher;
-use crate::learn::labels::SsilLabels;
-use crate::learn::losses::{actor_loss, critic_target};
+use crate::learn::labels::{SsilLabels, TransitionDistances};
+use crate::learn::losses::{
+    action_distance, actor_loss, critic_target, critic_target_penalised, demo_actor_loss, q_filter, softmin_propagate,
+};
 use crate::learn::mlp::{Adam, Mlp};
 use crate::learn::norm::Normalizer;
 use crate::learn::policy::{Dense, Policy, PolicyInfo};
-use crate::learn::replay::{Episode, Replay};
+use crate::learn::replay::{Batch, Episode, Replay, Sampler};
 use crate::seed::{stream, Rng32, Stream};
+
+/// The action distance of the action-based baselines: the DEX code's ||a - b||² / A.
+const DEX_DISTANCE: ActionDistance = ActionDistance::SquaredMean;
 
 /// What one gradient iteration measured.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -23,7 +30,8 @@ pub struct UpdateStats {
     pub critic_loss: f32,
     pub actor_loss: f32,
     pub q_mean: f32,
-    /// Mean d(π(s), a_SSIL(s)); 0 without SSIL.
+    /// Mean distance to the imitation term's label: d(π(s), a_SSIL(s)) for SSIL, d(π(s_E),
+    /// a_E) for DDPGBC / CoL / AC-BC, d(π(s), ã(s)) for DEX, d_STD for AC-STD; 0 for Base AC.
     pub ssil_distance: f32,
     /// Seconds spent in the k-NN search.
     pub knn_seconds: f64,
@@ -36,6 +44,25 @@ enum Imitation {
     /// SSIL's pseudo labels in the actor loss (eq. 8), and in the critic target (eq. 9)
     /// where `critic` (AC-SSIL; Actor-SSIL leaves the critic as Base AC's).
     Ssil { labels: SsilLabels, critic: bool },
+    /// DDPGBC (`q_filter`) and CoL (without it; its BC pre-training is `before_first_update`):
+    /// after the replay batch's critic and actor steps, a critic and an actor step on a demo batch.
+    DemoBatch { demos: Replay, q_filter: bool },
+    /// AC-BC: w d(π(s_E), a_E) over a demo batch joins the replay batch's actor loss.
+    ActorBc { demos: Replay },
+    /// DEX: labels propagated from a demo minibatch (`softmin_propagate`) in actor and critic.
+    Dex { demos: Replay },
+    /// AC-STD: the critic target less α d_STD.
+    Std { distances: TransitionDistances },
+}
+
+/// A minibatch as tensors, with its normalised rows.
+struct BatchTensors {
+    s_rows: Vec<f32>,
+    s2_rows: Vec<f32>,
+    s: Tensor,
+    s2: Tensor,
+    a: Tensor,
+    r: Tensor,
 }
 
 /// Actor, critic, their targets and optimisers, the normalisers and the imitation term.
@@ -54,18 +81,24 @@ pub struct Ddpg {
 }
 
 impl Ddpg {
-    pub fn new(cfg: &Config, demos: Option<StateDemos>) -> Result<Ddpg> {
+    pub fn new(cfg: &Config, demos: LearnerDemos) -> Result<Ddpg> {
         let task = cfg.task;
-        if cfg.method.uses_demos() && demos.is_none() {
-            return Err(LearnError::NeedsDemos(cfg.method));
-        }
-        if let Some(d) = &demos {
-            if d.task != task {
-                return Err(LearnError::DemoTask { expected: task, found: d.task });
+        let method = cfg.method;
+        match (method.guidance(), &demos) {
+            (Guidance::None, _) | (Guidance::StateOnly, LearnerDemos::States(_)) | (Guidance::Actions, LearnerDemos::Actions(_)) => {}
+            (_, LearnerDemos::None) => return Err(LearnError::NeedsDemos(method)),
+            (Guidance::Actions, LearnerDemos::States(_)) => return Err(LearnError::DemoActionsNeeded(method)),
+            (Guidance::StateOnly, LearnerDemos::Actions(_)) => {
+                return Err(LearnError::Config(format!("{method} is state-only: build it from the state-only view of the demos")))
             }
         }
-        if cfg.ssil.k_neighbours == 0 || cfg.ddpg.batch_size == 0 || cfg.ddpg.hidden == 0 {
-            return Err(LearnError::Config("k_neighbours, batch_size and hidden must be at least 1".into()));
+        if let Some(found) = demos.task().filter(|_| method.uses_demos()) {
+            if found != task {
+                return Err(LearnError::DemoTask { expected: task, found });
+            }
+        }
+        if cfg.ssil.k_neighbours == 0 || cfg.guidance.dex_k == 0 || cfg.ddpg.batch_size == 0 || cfg.ddpg.hidden == 0 {
+            return Err(LearnError::Config("k_neighbours, dex_k, batch_size and hidden must be at least 1".into()));
         }
         let device = Device::Cpu;
         let (o, a, h) = (task.obs_dim(), task.act_dim(), cfg.ddpg.hidden);
@@ -85,21 +118,53 @@ impl Ddpg {
             device,
             imitation: Imitation::None,
         };
-        let critic_term = match cfg.method {
-            Method::BaseAc => return Ok(learner),
-            Method::ActorSsil => false,
-            Method::AcSsil => true,
-        };
-        let demos = demos.expect("checked above");
+        if !method.uses_demos() {
+            return Ok(learner);
+        }
         // The demo states enter the normalisers once, as DEX's demo-buffer initialisation does
         // (50 HER-relabelled samples per episode), before they are keyed.
         let mut rng = stream(cfg.seed, Stream::Demos);
-        for e in 0..demos.episodes {
-            learner.update_normalizers(&Episode::demo_states(&demos, e), &mut rng);
+        let (observation, achieved, desired, episodes) = match &demos {
+            LearnerDemos::States(d) => (&d.observation, &d.achieved_goal, &d.desired_goal, d.episodes),
+            LearnerDemos::Actions(d) => (&d.observation, &d.achieved_goal, &d.desired_goal, d.episodes),
+            LearnerDemos::None => unreachable!("checked above"),
+        };
+        for e in 0..episodes {
+            learner.update_normalizers(&Episode::from_demo_arrays(task, observation, achieved, desired, e), &mut rng);
         }
-        let labels = SsilLabels::new(demos, &cfg.ssil, &learner.obs_norm, &learner.goal_norm);
-        learner.imitation = Imitation::Ssil { labels, critic: critic_term };
+        let (obs_norm, goal_norm) = (&learner.obs_norm, &learner.goal_norm);
+        learner.imitation = match demos {
+            LearnerDemos::States(d) => match method {
+                Method::ActorSsil | Method::AcSsil => Imitation::Ssil {
+                    labels: SsilLabels::new(d, &cfg.ssil, obs_norm, goal_norm),
+                    critic: method == Method::AcSsil,
+                },
+                Method::AcStd => Imitation::Std { distances: TransitionDistances::new(d, &cfg.ssil, obs_norm, goal_norm) },
+                _ => unreachable!("the state-only methods"),
+            },
+            LearnerDemos::Actions(set) => {
+                let demos = Replay::from_demos(&set).ok_or(LearnError::DemoActionsNeeded(method))?;
+                match method {
+                    Method::Ddpgbc => Imitation::DemoBatch { demos, q_filter: true },
+                    Method::Col => Imitation::DemoBatch { demos, q_filter: false },
+                    Method::AcBc => Imitation::ActorBc { demos },
+                    Method::Dex => Imitation::Dex { demos },
+                    _ => unreachable!("the action-based methods"),
+                }
+            }
+            LearnerDemos::None => unreachable!("checked above"),
+        };
         Ok(learner)
+    }
+
+    /// The transitions this learner's minibatches and normaliser updates draw: DEX's
+    /// `her_seq`, else `her`.
+    fn sampler(&self) -> Sampler {
+        if self.cfg.method == Method::Dex {
+            Sampler::HerSeq
+        } else {
+            Sampler::Her
+        }
     }
 
     fn task(&self) -> Task {
@@ -111,7 +176,7 @@ impl Ddpg {
     pub fn update_normalizers(&mut self, ep: &Episode, rng: &mut Rng32) {
         let o = self.task().obs_dim();
         let (mut obs, mut goals) = (vec![], vec![]);
-        for (_, t, future) in Replay::sample_indices(1, MAX_STEPS, self.cfg.replay.her_future_p, rng) {
+        for (_, t, future) in Replay::sample_indices_with(self.sampler(), 1, MAX_STEPS, self.cfg.replay.her_future_p, rng) {
             obs.extend_from_slice(&ep.obs[t * o..(t + 1) * o]);
             let g = match future {
                 Some(tf) => &ep.ag[tf * 3..tf * 3 + 3],
@@ -123,18 +188,22 @@ impl Ddpg {
         self.goal_norm.update(&goals);
     }
 
-    /// Re-keys the demo states in the current normalised space (no-op without SSIL).
+    /// Re-keys the demo states in the current normalised space (SSIL and AC-STD; the
+    /// demo-batch methods normalise each batch as it is drawn).
     pub fn rekey(&mut self) {
-        if let Imitation::Ssil { labels, .. } = &mut self.imitation {
-            labels.rekey(&self.obs_norm, &self.goal_norm);
+        match &mut self.imitation {
+            Imitation::Ssil { labels, .. } => labels.rekey(&self.obs_norm, &self.goal_norm),
+            Imitation::Std { distances } => distances.rekey(&self.obs_norm, &self.goal_norm),
+            _ => {}
         }
     }
 
-    /// The matcher over demo states (None for Base AC).
+    /// The matcher over demo states (SSIL) or demo transitions (AC-STD); None otherwise.
     pub fn matcher(&self) -> Option<&Matcher> {
         match &self.imitation {
             Imitation::Ssil { labels, .. } => Some(labels.matcher()),
-            Imitation::None => None,
+            Imitation::Std { distances } => Some(distances.matcher()),
+            _ => None,
         }
     }
 
@@ -143,7 +212,7 @@ impl Ddpg {
     pub fn pseudo_labels(&self, batches: &[&[f32]], now: &dyn Fn() -> f64) -> Result<(Vec<Tensor>, f64)> {
         match &self.imitation {
             Imitation::Ssil { labels, .. } => labels.labels(&self.actor_target, batches, now, &self.device),
-            Imitation::None => Err(LearnError::Config(format!("{} has no SSIL labels", self.cfg.method))),
+            _ => Err(LearnError::Config(format!("{} has no SSIL labels", self.cfg.method))),
         }
     }
 
@@ -199,29 +268,112 @@ impl Ddpg {
         named
     }
 
-    /// One gradient iteration: critic step, actor step, Polyak on both targets.
+    /// What runs once before the first gradient iteration: CoL's actor-only BC pre-training
+    /// (`guidance.col_pretrain_steps` steps of mean d(π(s_E), a_E) on demo batches, then the
+    /// actor target copied from the actor). Returns the last BC loss, or None.
+    pub fn before_first_update(&mut self, rng: &mut Rng32, env_step: u64) -> Result<Option<f32>> {
+        if self.cfg.method != Method::Col {
+            return Ok(None);
+        }
+        let mut last = None;
+        for _ in 0..self.cfg.guidance.col_pretrain_steps {
+            let demo = self.tensors(self.demo_batch(Sampler::Her, rng)?)?;
+            let pi = self.actor.forward(&demo.s)?.tanh()?;
+            let loss = action_distance(&pi, &demo.a, DEX_DISTANCE)?.mean_all()?;
+            last = Some(self.actor_step(&loss, "BC pre-training loss", env_step)?);
+        }
+        self.actor_target.load_vecs(&self.actor.to_vecs()?)?;
+        Ok(last)
+    }
+
+    /// One gradient iteration of the method: for every method a critic step and an actor step
+    /// on a replay batch, then Polyak on both targets.
     pub fn update(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, now: &dyn Fn() -> f64) -> Result<UpdateStats> {
-        let cfg = &self.cfg;
-        let (bs, a_dim) = (cfg.ddpg.batch_size, self.task().act_dim());
-        let d = self.task().obs_dim() + GOAL_DIM;
-        let alpha = cfg.ssil.ssil_weight as f64;
-        let (ssil_actor, ssil_critic) = match &self.imitation {
-            Imitation::None => (false, false),
-            Imitation::Ssil { critic, .. } => (true, *critic),
+        match &self.imitation {
+            Imitation::None | Imitation::Ssil { .. } => self.update_ssil(replay, rng, env_step, now),
+            Imitation::DemoBatch { q_filter, .. } => {
+                let q_filter = *q_filter;
+                self.update_demo_batch(replay, rng, env_step, q_filter)
+            }
+            Imitation::ActorBc { .. } => self.update_actor_bc(replay, rng, env_step),
+            Imitation::Dex { .. } => self.update_dex(replay, rng, env_step),
+            Imitation::Std { .. } => self.update_std(replay, rng, env_step, now),
+        }
+    }
+
+    /// A minibatch of the demo buffer (the action-based methods).
+    fn demo_batch(&self, sampler: Sampler, rng: &mut Rng32) -> Result<Batch> {
+        let demos = match &self.imitation {
+            Imitation::DemoBatch { demos, .. } | Imitation::ActorBc { demos } | Imitation::Dex { demos } => demos,
+            _ => return Err(LearnError::Config(format!("{} has no demo buffer", self.cfg.method))),
         };
-        let batch = replay.sample(bs, cfg.replay.her_future_p, rng);
+        Ok(demos.sample_with(sampler, self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, rng))
+    }
+
+    fn tensors(&self, batch: Batch) -> Result<BatchTensors> {
+        let n = batch.rewards.len();
+        let (d, a_dim) = (self.task().obs_dim() + GOAL_DIM, self.task().act_dim());
         let s_rows = self.inputs(&batch.obs, &batch.goal);
         let s2_rows = self.inputs(&batch.obs_next, &batch.goal);
-        let s = Tensor::from_slice(&s_rows, (bs, d), &self.device)?;
-        let s2 = Tensor::from_slice(&s2_rows, (bs, d), &self.device)?;
-        let a = Tensor::from_vec(batch.actions, (bs, a_dim), &self.device)?;
-        let r = Tensor::from_vec(batch.rewards, (bs, 1), &self.device)?;
+        Ok(BatchTensors {
+            s: Tensor::from_slice(&s_rows, (n, d), &self.device)?,
+            s2: Tensor::from_slice(&s2_rows, (n, d), &self.device)?,
+            a: Tensor::from_vec(batch.actions, (n, a_dim), &self.device)?,
+            r: Tensor::from_vec(batch.rewards, (n, 1), &self.device)?,
+            s_rows,
+            s2_rows,
+        })
+    }
+
+    /// (a', Q'(s', a')) with a' = π'(s'), both targets, no gradient.
+    fn target_next(&self, s2: &Tensor) -> Result<(Tensor, Tensor)> {
+        let a2 = self.actor_target.forward_frozen(s2)?.tanh()?;
+        let q2 = self.critic_target.forward_frozen(&Tensor::cat(&[s2, &a2], 1)?)?;
+        Ok((a2, q2))
+    }
+
+    /// One critic step on MSE(Q(s, a), y); returns the loss.
+    fn critic_step(&mut self, s: &Tensor, a: &Tensor, y: &Tensor, env_step: u64) -> Result<f32> {
+        let q = self.critic.forward(&Tensor::cat(&[s, a], 1)?)?;
+        let loss = (q - y)?.sqr()?.mean_all()?;
+        let value = finite("critic loss", loss.to_scalar::<f32>()?, env_step)?;
+        self.critic_opt.step(&loss.backward()?)?;
+        Ok(value)
+    }
+
+    /// (π(s), Q(s, π(s))) with the gradient through π only.
+    fn policy_and_q(&self, s: &Tensor) -> Result<(Tensor, Tensor)> {
+        let pi = self.actor.forward(s)?.tanh()?;
+        let q_pi = self.critic.forward_frozen(&Tensor::cat(&[s, &pi], 1)?)?;
+        Ok((pi, q_pi))
+    }
+
+    fn actor_step(&mut self, loss: &Tensor, what: &'static str, env_step: u64) -> Result<f32> {
+        let value = finite(what, loss.to_scalar::<f32>()?, env_step)?;
+        self.actor_opt.step(&loss.backward()?)?;
+        Ok(value)
+    }
+
+    fn polyak(&self) -> Result<()> {
+        self.actor_target.polyak_from(&self.actor, self.cfg.ddpg.tau)?;
+        self.critic_target.polyak_from(&self.critic, self.cfg.ddpg.tau)?;
+        Ok(())
+    }
+
+    /// Base AC, Actor-SSIL and AC-SSIL.
+    fn update_ssil(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, now: &dyn Fn() -> f64) -> Result<UpdateStats> {
+        let cfg = &self.cfg;
+        let alpha = cfg.ssil.ssil_weight as f64;
+        let (ssil_actor, ssil_critic) = match &self.imitation {
+            Imitation::Ssil { critic, .. } => (true, *critic),
+            _ => (false, false),
+        };
+        let b = self.tensors(replay.sample(cfg.ddpg.batch_size, cfg.replay.her_future_p, rng))?;
 
         // Critic, eq. 9: y = clamp(r + γ (Q'(s', a') - α d(a', a_SSIL(s'))), -clip, 0), a' = π'(s').
-        let a2 = self.actor_target.forward_frozen(&s2)?.tanh()?;
-        let q2 = self.critic_target.forward_frozen(&Tensor::cat(&[&s2, &a2], 1)?)?;
+        let (a2, q2) = self.target_next(&b.s2)?;
         // Both label sets at once: the target actor is fixed until the Polyak step below.
-        let wanted: Vec<&[f32]> = [(ssil_critic, &s2_rows), (ssil_actor, &s_rows)]
+        let wanted: Vec<&[f32]> = [(ssil_critic, &b.s2_rows), (ssil_actor, &b.s_rows)]
             .into_iter()
             .filter_map(|(used, rows)| used.then_some(rows.as_slice()))
             .collect();
@@ -229,29 +381,126 @@ impl Ddpg {
         let labels = if ssil_actor { label_sets.pop() } else { None };
         let labels2 = if ssil_critic { label_sets.pop() } else { None };
         let clip = if ssil_critic { cfg.ssil.critic_clip } else { cfg.ddpg.clip_return };
-        let y = critic_target(&r, &q2, labels2.as_ref().map(|l| (&a2, l)), cfg.ddpg.gamma, alpha, clip, cfg.ssil.distance)?;
-        let q = self.critic.forward(&Tensor::cat(&[&s, &a], 1)?)?;
-        let critic_loss = (q - y)?.sqr()?.mean_all()?;
-        let critic_loss_v = finite("critic loss", critic_loss.to_scalar::<f32>()?, env_step)?;
-        self.critic_opt.step(&critic_loss.backward()?)?;
+        let y = critic_target(&b.r, &q2, labels2.as_ref().map(|l| (&a2, l)), cfg.ddpg.gamma, alpha, clip, cfg.ssil.distance)?;
+        let critic_loss = self.critic_step(&b.s, &b.a, &y, env_step)?;
 
         // Actor, eq. 8: -mean Q(s, π(s)) + α mean d(π(s), a_SSIL(s)) + λ mean π(s)².
-        let pi = self.actor.forward(&s)?.tanh()?;
-        let q_pi = self.critic.forward_frozen(&Tensor::cat(&[&s, &pi], 1)?)?;
-        let terms = actor_loss(&q_pi, &pi, labels.as_ref(), cfg.ddpg.action_l2, alpha, cfg.ssil.distance)?;
-        let (actor_loss, q_mean) = (terms.total, terms.q_mean);
+        let (pi, q_pi) = self.policy_and_q(&b.s)?;
+        let terms = actor_loss(&q_pi, &pi, labels.as_ref(), self.cfg.ddpg.action_l2, alpha, self.cfg.ssil.distance)?;
         let ssil_distance = terms.ssil_distance.map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
-        let actor_loss_v = finite("actor loss", actor_loss.to_scalar::<f32>()?, env_step)?;
-        self.actor_opt.step(&actor_loss.backward()?)?;
+        let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
+        self.polyak()?;
+        Ok(UpdateStats { critic_loss, actor_loss, q_mean: terms.q_mean.to_scalar::<f32>()?, ssil_distance, knn_seconds })
+    }
 
-        self.actor_target.polyak_from(&self.actor, cfg.ddpg.tau)?;
-        self.critic_target.polyak_from(&self.critic, cfg.ddpg.tau)?;
+    /// Base AC's critic step on `b` (y = clamp(r + γ Q'(s', π'(s')), -clip_return, 0)).
+    fn base_critic_step(&mut self, b: &BatchTensors, env_step: u64) -> Result<f32> {
+        let cfg = &self.cfg;
+        let (_, q2) = self.target_next(&b.s2)?;
+        let y = critic_target(&b.r, &q2, None, cfg.ddpg.gamma, 0.0, cfg.ddpg.clip_return, cfg.ssil.distance)?;
+        self.critic_step(&b.s, &b.a, &y, env_step)
+    }
+
+    /// DDPGBC and CoL (§4.2, §4.3): (a) the replay batch as Base AC; (b) a demo batch: a
+    /// critic step, then an actor step with -mean[Q - w m d(π(s_E), a_E)] + λ mean π²,
+    /// m the Q-filter by the target critic (DDPGBC) or 1 (CoL); (c) Polyak. Losses and Q are
+    /// (a)'s, as the DEX code logs them.
+    fn update_demo_batch(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, use_q_filter: bool) -> Result<UpdateStats> {
+        let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
+        let b = self.tensors(replay.sample(bs, p, rng))?;
+        let critic_loss = self.base_critic_step(&b, env_step)?;
+        let (pi, q_pi) = self.policy_and_q(&b.s)?;
+        let terms = actor_loss(&q_pi, &pi, None, l2, 0.0, DEX_DISTANCE)?;
+        let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
+
+        let e = self.tensors(self.demo_batch(Sampler::Her, rng)?)?;
+        self.base_critic_step(&e, env_step)?;
+        let (pi_e, q_pi_e) = self.policy_and_q(&e.s)?;
+        let filter = if use_q_filter {
+            let q_demo = self.critic_target.forward_frozen(&Tensor::cat(&[&e.s, &e.a], 1)?)?;
+            let q_policy = self.critic_target.forward_frozen(&Tensor::cat(&[&e.s, &pi_e.detach()], 1)?)?;
+            Some(q_filter(&q_demo, &q_policy)?)
+        } else {
+            None
+        };
+        let w = self.cfg.guidance.weight as f64;
+        let bc = demo_actor_loss(&q_pi_e, &pi_e, &e.a, filter.as_ref(), w, l2, DEX_DISTANCE)?;
+        let ssil_distance = bc.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
+        self.actor_step(&bc.total, "demo actor loss", env_step)?;
+        self.polyak()?;
+        Ok(UpdateStats { critic_loss, actor_loss, q_mean: terms.q_mean.to_scalar::<f32>()?, ssil_distance, knn_seconds: 0.0 })
+    }
+
+    /// AC-BC: Base AC's critic step; one actor step on Base AC's loss over the replay batch
+    /// plus w mean d(π(s_E), a_E) over a demo batch; Polyak.
+    fn update_actor_bc(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64) -> Result<UpdateStats> {
+        let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
+        let b = self.tensors(replay.sample(bs, p, rng))?;
+        let critic_loss = self.base_critic_step(&b, env_step)?;
+        let e = self.tensors(self.demo_batch(Sampler::Her, rng)?)?;
+        let (pi, q_pi) = self.policy_and_q(&b.s)?;
+        let terms = actor_loss(&q_pi, &pi, None, l2, 0.0, DEX_DISTANCE)?;
+        let pi_e = self.actor.forward(&e.s)?.tanh()?;
+        let bc = action_distance(&pi_e, &e.a, DEX_DISTANCE)?.mean_all()?;
+        let total = (&terms.total + (&bc * self.cfg.guidance.weight as f64)?)?;
+        let actor_loss = self.actor_step(&total, "actor loss", env_step)?;
+        self.polyak()?;
         Ok(UpdateStats {
-            critic_loss: critic_loss_v,
-            actor_loss: actor_loss_v,
-            q_mean: q_mean.to_scalar::<f32>()?,
-            ssil_distance,
-            knn_seconds,
+            critic_loss,
+            actor_loss,
+            q_mean: terms.q_mean.to_scalar::<f32>()?,
+            ssil_distance: bc.to_scalar::<f32>()?,
+            knn_seconds: 0.0,
         })
+    }
+
+    /// DEX (§4.4): replay and demo batches from `her_seq`; ã(s) propagates a_E over the demo
+    /// batch's s_E, ã'(s') propagates a'_E over its s'_E. Critic: y = clamp(r + γ Q'(s', a')
+    /// - w d(ã'(s'), a'), -critic_clip, 0); actor: -mean[Q - w d(π(s), ã(s))] + λ mean π².
+    fn update_dex(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64) -> Result<UpdateStats> {
+        let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
+        let (d, a_dim, k) = (self.task().obs_dim() + GOAL_DIM, self.task().act_dim(), self.cfg.guidance.dex_k);
+        let w = self.cfg.guidance.weight as f64;
+        let b = self.tensors(replay.sample_with(Sampler::HerSeq, bs, p, rng))?;
+        let demo = self.demo_batch(Sampler::HerSeq, rng)?;
+        let keys = self.inputs(&demo.obs, &demo.goal);
+        let keys_next = self.inputs(&demo.obs_next, &demo.goal);
+        let label = |rows: &[f32], keys: &[f32], values: &[f32]| {
+            Tensor::from_vec(softmin_propagate(rows, keys, values, d, a_dim, k), (bs, a_dim), &self.device)
+        };
+        let labels = label(&b.s_rows, &keys, &demo.actions)?;
+        let labels2 = label(&b.s2_rows, &keys_next, &demo.actions_next)?;
+
+        let (a2, q2) = self.target_next(&b.s2)?;
+        let penalty = (action_distance(&labels2, &a2, DEX_DISTANCE)? * w)?;
+        let y = critic_target_penalised(&b.r, &q2, &penalty, self.cfg.ddpg.gamma, self.cfg.guidance.critic_clip)?;
+        let critic_loss = self.critic_step(&b.s, &b.a, &y, env_step)?;
+        let (pi, q_pi) = self.policy_and_q(&b.s)?;
+        let terms = actor_loss(&q_pi, &pi, Some(&labels), l2, w, DEX_DISTANCE)?;
+        let ssil_distance = terms.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
+        let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
+        self.polyak()?;
+        Ok(UpdateStats { critic_loss, actor_loss, q_mean: terms.q_mean.to_scalar::<f32>()?, ssil_distance, knn_seconds: 0.0 })
+    }
+
+    /// AC-STD (`ac-ssil.md`): y = clamp(r + γ Q'(s', π'(s')) - α d_STD, -critic_clip, 0);
+    /// the actor is Base AC's.
+    fn update_std(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, now: &dyn Fn() -> f64) -> Result<UpdateStats> {
+        let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
+        let b = self.tensors(replay.sample(bs, p, rng))?;
+        let Imitation::Std { distances } = &self.imitation else { unreachable!("update_std is AC-STD's") };
+        let t0 = now();
+        let d_std = distances.distances(&b.s_rows, &b.s2_rows);
+        let knn_seconds = now() - t0;
+        let ssil_distance = d_std.iter().sum::<f32>() / d_std.len().max(1) as f32;
+        let penalty = (Tensor::from_vec(d_std, (bs, 1), &self.device)? * self.cfg.guidance.weight as f64)?;
+        let (_, q2) = self.target_next(&b.s2)?;
+        let y = critic_target_penalised(&b.r, &q2, &penalty, self.cfg.ddpg.gamma, self.cfg.guidance.critic_clip)?;
+        let critic_loss = self.critic_step(&b.s, &b.a, &y, env_step)?;
+        let (pi, q_pi) = self.policy_and_q(&b.s)?;
+        let terms = actor_loss(&q_pi, &pi, None, l2, 0.0, DEX_DISTANCE)?;
+        let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
+        self.polyak()?;
+        Ok(UpdateStats { critic_loss, actor_loss, q_mean: terms.q_mean.to_scalar::<f32>()?, ssil_distance, knn_seconds })
     }
 }

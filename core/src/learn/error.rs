@@ -15,6 +15,8 @@ pub enum LearnError {
     DemoTask { expected: Task, found: Task },
     #[error("invalid config: {0}")]
     Config(String),
+    #[error("method {0} learns from demonstrated actions; this demo file is state-only (collect one with actions, or pick a state-only method: actor-ssil, ac-ssil, ac-std)")]
+    DemoActionsNeeded(Method),
     #[error("replay.demos = \"recorded\" needs a demo file with actions; this one is state-only (use replay.demos = \"none\")")]
     DemoActionsMissing,
 }

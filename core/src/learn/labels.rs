@@ -111,3 +111,78 @@ fn keyed_matcher(demos: &StateDemos, cfg: &SsilConfig, obs_norm: &Normalizer, go
     let (keys, dim) = demo_keys(demos, (&om, &os), (&gm, &gs), cfg.match_space);
     Matcher::new(keys, dim, cfg.knn)
 }
+
+/// AC-STD's shaping distance: from an agent transition's normalised [o, g, o'] (or [o, o'] with
+/// `ssil.match = "obs"`) to the nearest demo transition's, squared mean over the key (K = 1,
+/// exact). Built from `StateDemos`: the demo transitions' states only, never an action.
+pub struct TransitionDistances {
+    demos: StateDemos,
+    matcher: Matcher,
+    cfg: SsilConfig,
+}
+
+impl TransitionDistances {
+    pub fn new(demos: StateDemos, cfg: &SsilConfig, obs_norm: &Normalizer, goal_norm: &Normalizer) -> TransitionDistances {
+        let matcher = transition_matcher(&demos, cfg, obs_norm, goal_norm);
+        TransitionDistances { demos, matcher, cfg: cfg.clone() }
+    }
+
+    pub fn rekey(&mut self, obs_norm: &Normalizer, goal_norm: &Normalizer) {
+        self.matcher = transition_matcher(&self.demos, &self.cfg, obs_norm, goal_norm);
+    }
+
+    pub fn matcher(&self) -> &Matcher {
+        &self.matcher
+    }
+
+    /// d_STD per transition, for normalised rows `s` = [o, g] and `s2` = [o', g] of one batch.
+    pub fn distances(&self, s: &[f32], s2: &[f32]) -> Vec<f32> {
+        let o = self.demos.task.obs_dim();
+        let d = o + GOAL_DIM;
+        let mut queries = Vec::with_capacity(s.len() / d * self.matcher_dim());
+        for (row, next) in s.chunks_exact(d).zip(s2.chunks_exact(d)) {
+            push_transition_key(&mut queries, &row[..o], &row[o..], &next[..o], self.cfg.match_space);
+        }
+        let dim = self.matcher_dim() as f32;
+        self.matcher.nearest_batch(&queries, 1).into_iter().map(|nn| nn.first().map_or(0.0, |p| p.0 / dim)).collect()
+    }
+
+    fn matcher_dim(&self) -> usize {
+        transition_key_dim(self.demos.task.obs_dim(), self.cfg.match_space)
+    }
+}
+
+fn transition_key_dim(obs_dim: usize, space: MatchSpace) -> usize {
+    2 * obs_dim + if space == MatchSpace::ObsGoal { GOAL_DIM } else { 0 }
+}
+
+/// [o, g, o'] for `ObsGoal`, [o, o'] for `Obs`, already normalised.
+fn push_transition_key(keys: &mut Vec<f32>, o: &[f32], g: &[f32], o_next: &[f32], space: MatchSpace) {
+    keys.extend_from_slice(o);
+    if space == MatchSpace::ObsGoal {
+        keys.extend_from_slice(g);
+    }
+    keys.extend_from_slice(o_next);
+}
+
+fn transition_matcher(demos: &StateDemos, cfg: &SsilConfig, obs_norm: &Normalizer, goal_norm: &Normalizer) -> Matcher {
+    use crate::learn::norm::normalize_into;
+    let (om, os) = obs_norm.stats_f32();
+    let (gm, gs) = goal_norm.stats_f32();
+    let o = demos.task.obs_dim();
+    let dim = transition_key_dim(o, cfg.match_space);
+    let mut keys = Vec::with_capacity(demos.episodes * crate::env::MAX_STEPS * dim);
+    let (mut obs, mut goal, mut next) = (Vec::with_capacity(o), Vec::with_capacity(GOAL_DIM), Vec::with_capacity(o));
+    for e in 0..demos.episodes {
+        for t in 0..crate::env::MAX_STEPS {
+            obs.clear();
+            goal.clear();
+            next.clear();
+            normalize_into(demos.observation(e, t), &om, &os, &mut obs);
+            normalize_into(demos.desired_goal(e, t), &gm, &gs, &mut goal);
+            normalize_into(demos.observation(e, t + 1), &om, &os, &mut next);
+            push_transition_key(&mut keys, &obs, &goal, &next, cfg.match_space);
+        }
+    }
+    Matcher::new(keys, dim, cfg.knn)
+}

@@ -1,4 +1,5 @@
-//! The learner: DDPG + HER with state-only imitation (SSIL, AC-SSIL).
+//! The learner: DDPG + HER with state-only imitation (SSIL, AC-SSIL) and the demo-guided
+//! baselines on the same backbone.
 
 pub mod ddpg;
 pub mod error;

@@ -53,7 +53,29 @@ pub struct Batch {
     pub obs_next: Vec<f32>,
     pub goal: Vec<f32>,
     pub actions: Vec<f32>,
+    /// a[t+1] of each row (`Sampler::HerSeq` only; empty otherwise).
+    pub actions_next: Vec<f32>,
     pub rewards: Vec<f32>,
+}
+
+/// Which transitions a minibatch draws (DEX's `her` and `her_seq` samplers).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sampler {
+    /// t ~ U{0..T-1}.
+    Her,
+    /// t ~ U{0..T-2}, with the next step's action: DEX's sampler, for replay and demo batches
+    /// and the normaliser update alike.
+    HerSeq,
+}
+
+impl Sampler {
+    /// How many steps t is drawn from.
+    fn steps(self) -> usize {
+        match self {
+            Sampler::Her => T,
+            Sampler::HerSeq => T - 1,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -118,12 +140,37 @@ impl Replay {
         Ok(())
     }
 
+    /// The demo episodes of `set` with their actions, as DEX's demo buffer holds them.
+    pub fn from_demos(set: &crate::demos::DemoSet) -> Option<Replay> {
+        let actions = set.action.as_ref()?;
+        let a = set.task.act_dim();
+        let mut replay = Replay::new(set.task, set.episodes.max(1) * T);
+        let mut unused = Rng32::from_seed(0); // no slot is ever replaced: capacity = episodes
+        for e in 0..set.episodes {
+            let mut ep = Episode::from_demo_arrays(set.task, &set.observation, &set.achieved_goal, &set.desired_goal, e);
+            ep.actions = actions[e * T * a..(e + 1) * T * a].to_vec();
+            replay.store(&ep, &mut unused);
+        }
+        Some(replay)
+    }
+
     /// Draws (episode, t, t_goal) index triples; t_goal = None keeps the episode's goal.
     pub fn sample_indices(size: usize, n: usize, future_p: f32, rng: &mut Rng32) -> Vec<(usize, usize, Option<usize>)> {
+        Self::sample_indices_with(Sampler::Her, size, n, future_p, rng)
+    }
+
+    /// `sample_indices` with t drawn as `sampler` draws it.
+    pub fn sample_indices_with(
+        sampler: Sampler,
+        size: usize,
+        n: usize,
+        future_p: f32,
+        rng: &mut Rng32,
+    ) -> Vec<(usize, usize, Option<usize>)> {
         (0..n)
             .map(|_| {
                 let e = rng.below(size as u32) as usize;
-                let t = rng.below(T as u32) as usize;
+                let t = rng.below(sampler.steps() as u32) as usize;
                 let future = (rng.unit() < future_p).then(|| future_index(t, rng.unit()));
                 (e, t, future)
             })
@@ -132,13 +179,21 @@ impl Replay {
 
     /// A HER-relabelled minibatch of `n` transitions.
     pub fn sample(&self, n: usize, future_p: f32, rng: &mut Rng32) -> Batch {
+        self.sample_with(Sampler::Her, n, future_p, rng)
+    }
+
+    /// `sample` with `sampler`'s transitions.
+    pub fn sample_with(&self, sampler: Sampler, n: usize, future_p: f32, rng: &mut Rng32) -> Batch {
         let (o, a) = self.dims();
         let mut b = Batch::default();
-        for (e, t, future) in Self::sample_indices(self.size, n, future_p, rng) {
+        for (e, t, future) in Self::sample_indices_with(sampler, self.size, n, future_p, rng) {
             let at = |t: usize| e * (T + 1) + t;
             b.obs.extend_from_slice(&self.obs[at(t) * o..(at(t) + 1) * o]);
             b.obs_next.extend_from_slice(&self.obs[at(t + 1) * o..(at(t + 1) + 1) * o]);
             b.actions.extend_from_slice(&self.actions[(e * T + t) * a..(e * T + t + 1) * a]);
+            if sampler == Sampler::HerSeq {
+                b.actions_next.extend_from_slice(&self.actions[(e * T + t + 1) * a..(e * T + t + 2) * a]);
+            }
             let goal: [f32; 3] = match future {
                 Some(tf) => self.ag[at(tf) * 3..at(tf) * 3 + 3].try_into().expect("3"),
                 None => self.g[(e * T + t) * 3..(e * T + t) * 3 + 3].try_into().expect("3"),
@@ -208,6 +263,23 @@ mod tests {
         }
         let p = relabelled as f64 / 2000.0;
         assert!((p - 0.8).abs() < 0.03, "relabelled fraction {p}");
+    }
+
+    #[test]
+    fn her_seq_batch_stops_a_step_early_and_carries_the_next_action() {
+        let task = Task::NeedlePick;
+        let mut r = Replay::new(task, 500);
+        let mut rng = Rng32::from_seed(6);
+        r.store(&toy_episode(0.0, task), &mut rng);
+        let b = r.sample_with(Sampler::HerSeq, 3000, 0.8, &mut rng);
+        let ts: Vec<usize> = (0..3000).map(|i| b.obs[i * 19] as usize).collect();
+        assert_eq!(*ts.iter().max().unwrap(), T - 2, "t ~ U{{0..T-2}}");
+        assert_eq!(*ts.iter().min().unwrap(), 0);
+        for (i, t) in ts.iter().enumerate() {
+            assert_eq!(b.actions[i * 5], *t as f32);
+            assert_eq!(b.actions_next[i * 5], (*t + 1) as f32, "a[t+1]");
+        }
+        assert!(r.sample(10, 0.8, &mut rng).actions_next.is_empty(), "her carries no next action");
     }
 
     #[test]

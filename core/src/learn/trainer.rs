@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
-use crate::demos::{DemoSet, StateDemos};
+use crate::demos::{DemoSet, LearnerDemos};
 use crate::env::{Env, MAX_STEPS};
 use crate::learn::ddpg::{Ddpg, UpdateStats};
 use crate::learn::error::{LearnError, Result};
@@ -57,7 +57,7 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    pub fn new(cfg: &Config, demos: Option<StateDemos>) -> Result<Trainer> {
+    pub fn new(cfg: &Config, demos: LearnerDemos) -> Result<Trainer> {
         Ok(Trainer {
             learner: Ddpg::new(cfg, demos)?,
             replay: Replay::new(cfg.task, cfg.replay.capacity),
@@ -128,6 +128,7 @@ impl Trainer {
     pub fn train_episode(&mut self, now: &dyn Fn() -> f64) -> Result<EpisodeOutcome> {
         let task = self.cfg().task;
         let seed_phase = self.episodes < self.cfg().train.seed_episodes;
+        let first_update = self.episodes == self.cfg().train.seed_episodes;
         let policy = self.learner.policy(self.env_steps)?;
         let sigma = self.cfg().ddpg.noise_eps;
         let t0 = now();
@@ -158,6 +159,9 @@ impl Trainer {
         self.episodes += 1;
         let t1 = now();
         out.rollout_seconds = t1 - t0;
+        if first_update {
+            self.learner.before_first_update(&mut self.streams.replay, self.env_steps)?;
+        }
         if !seed_phase {
             let n = self.cfg().train.updates_per_episode;
             let mut sum = UpdateStats::default();
