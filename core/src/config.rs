@@ -25,6 +25,19 @@ pub enum Method {
     AcBc,
     /// The critic target shaped by the distance to the nearest demo transition (SEABO-like).
     AcStd,
+    /// Advantage-weighted actor-critic on the SAC backbone, with an offline phase on the demos.
+    Awac,
+    /// SAC with a state discriminator's style reward (adversarial motion priors).
+    Amp,
+}
+
+/// Which network family a method trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backbone {
+    /// Deterministic actor, one critic, both with targets.
+    Ddpg,
+    /// Tanh-Gaussian actor, twin critics with targets, a learnable temperature.
+    Sac,
 }
 
 /// What a method reads of the demonstrations (besides what `replay.demos` stores).
@@ -39,7 +52,7 @@ pub enum Guidance {
 }
 
 impl Method {
-    pub const ALL: [Method; 8] = [
+    pub const ALL: [Method; 10] = [
         Method::BaseAc,
         Method::ActorSsil,
         Method::AcSsil,
@@ -48,6 +61,8 @@ impl Method {
         Method::Dex,
         Method::AcBc,
         Method::AcStd,
+        Method::Awac,
+        Method::Amp,
     ];
 
     pub fn name(self) -> &'static str {
@@ -60,14 +75,23 @@ impl Method {
             Method::Dex => "dex",
             Method::AcBc => "ac-bc",
             Method::AcStd => "ac-std",
+            Method::Awac => "awac",
+            Method::Amp => "amp",
         }
     }
 
     pub fn guidance(self) -> Guidance {
         match self {
             Method::BaseAc => Guidance::None,
-            Method::ActorSsil | Method::AcSsil | Method::AcStd => Guidance::StateOnly,
-            Method::Ddpgbc | Method::Col | Method::Dex | Method::AcBc => Guidance::Actions,
+            Method::ActorSsil | Method::AcSsil | Method::AcStd | Method::Amp => Guidance::StateOnly,
+            Method::Ddpgbc | Method::Col | Method::Dex | Method::AcBc | Method::Awac => Guidance::Actions,
+        }
+    }
+
+    pub fn backbone(self) -> Backbone {
+        match self {
+            Method::Awac | Method::Amp => Backbone::Sac,
+            _ => Backbone::Ddpg,
         }
     }
 
@@ -249,6 +273,63 @@ impl Default for GuidanceConfig {
     }
 }
 
+/// The SAC backbone (AWAC, AMP), the DEX code's values (§3.2). Its γ, τ, batch, width and
+/// action L2 weight are `[ddpg]`'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    /// Adam learning rate of actor and critics.
+    pub lr: f64,
+    /// Adam learning rate of log α.
+    pub alpha_lr: f64,
+    /// α at the start.
+    pub init_temperature: f64,
+    /// Adam learning rate of AMP's discriminator.
+    pub disc_lr: f64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig { lr: 1e-4, alpha_lr: 1e-4, init_temperature: 0.1, disc_lr: 1e-4 }
+    }
+}
+
+/// AWAC (§4.7).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AwacConfig {
+    /// Iterations on demo batches before the first online update.
+    pub offline_steps: usize,
+    /// λ of the advantage weights softmax(adv / λ).
+    pub lambda: f32,
+}
+
+impl Default for AwacConfig {
+    fn default() -> Self {
+        AwacConfig { offline_steps: 25_000, lambda: 1.0 }
+    }
+}
+
+/// AMP (§4.8; `ac-ssil.md`: the style reward is used, which the DEX code leaves out).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AmpConfig {
+    /// Discriminator steps per episode, before its gradient iterations.
+    pub disc_steps: usize,
+    /// λ_GP of the gradient penalty.
+    pub gradient_penalty: f32,
+    /// Add r_D(s') = max(0, 1 - 0.25 (D(s') - 1)²) to the task reward; false is the DEX code.
+    pub style_reward: bool,
+    /// The style reward's weight beside the task reward.
+    pub style_weight: f32,
+}
+
+impl Default for AmpConfig {
+    fn default() -> Self {
+        AmpConfig { disc_steps: 20, gradient_penalty: 10.0, style_reward: true, style_weight: 1.0 }
+    }
+}
+
 /// Replay and hindsight relabelling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -316,6 +397,9 @@ pub struct Config {
     pub ddpg: DdpgConfig,
     pub ssil: SsilConfig,
     pub guidance: GuidanceConfig,
+    pub sac: SacConfig,
+    pub awac: AwacConfig,
+    pub amp: AmpConfig,
     pub replay: ReplayConfig,
     pub train: TrainConfig,
 }
@@ -329,6 +413,9 @@ impl Default for Config {
             ddpg: DdpgConfig::default(),
             ssil: SsilConfig::default(),
             guidance: GuidanceConfig::default(),
+            sac: SacConfig::default(),
+            awac: AwacConfig::default(),
+            amp: AmpConfig::default(),
             replay: ReplayConfig::default(),
             train: TrainConfig::default(),
         }

@@ -7,6 +7,7 @@ use acssil_core::demos::{collect, DemoSet, LearnerDemos};
 use acssil_core::env::{Task, GOAL_DIM, MAX_STEPS};
 use acssil_core::learn::ddpg::Ddpg;
 use acssil_core::learn::labels::TransitionDistances;
+use acssil_core::learn::learner::Learner;
 use acssil_core::learn::losses::{action_distance, critic_target_penalised, demo_actor_loss, q_filter, softmin_propagate};
 use acssil_core::learn::norm::Normalizer;
 use acssil_core::learn::trainer::Trainer;
@@ -161,20 +162,22 @@ fn each_method_reads_only_what_its_guidance_allows() {
                 assert!(matches!(view, LearnerDemos::Actions(_)), "{method}");
                 let err = LearnerDemos::for_method(method, state_only.clone()).unwrap_err().to_string();
                 assert!(err.contains(method.name()) && err.contains("state-only"), "{err}");
-                let err = Ddpg::new(&small_config(task, method), LearnerDemos::States(set.clone().into_state_only()))
+                let err = Learner::new(&small_config(task, method), LearnerDemos::States(set.clone().into_state_only()))
                     .err()
                     .unwrap()
                     .to_string();
                 assert!(err.contains("demonstrated actions"), "{err}");
             }
         }
-        Ddpg::new(&small_config(task, method), view).unwrap();
+        Learner::new(&small_config(task, method), view).unwrap();
         if method.uses_demos() {
-            assert!(Ddpg::new(&small_config(task, method), LearnerDemos::None).is_err(), "{method} without demos");
+            assert!(Learner::new(&small_config(task, method), LearnerDemos::None).is_err(), "{method} without demos");
         }
     }
     // A state-only method handed actions is refused: its label source takes `StateDemos` only.
-    assert!(Ddpg::new(&small_config(task, Method::AcStd), LearnerDemos::Actions(set)).is_err());
+    for method in [Method::AcStd, Method::Amp] {
+        assert!(Learner::new(&small_config(task, method), LearnerDemos::Actions(set.clone())).is_err(), "{method}");
+    }
 }
 
 /// CoL's pre-training: behaviour cloning on demo batches brings the actor's actions at demo
@@ -233,7 +236,7 @@ fn every_baseline_trains_deterministically() {
             for _ in 0..4 {
                 out.push(t.train_episode(&|| 0.0).unwrap().update);
             }
-            (out, t.learner.actor.to_vecs().unwrap())
+            (out, t.learner.actor_vecs().unwrap())
         };
         let (stats, actor) = run();
         let last = stats.last().unwrap().expect("updates after the seed episodes");

@@ -172,7 +172,7 @@ fn same_seed_same_updates() {
         for _ in 0..4 {
             out.push(format!("{:?}", t.train_episode(&|| 0.0).unwrap().update));
         }
-        (out, t.learner.actor.to_vecs().unwrap())
+        (out, t.learner.actor_vecs().unwrap())
     };
     assert_eq!(run(), run());
 }
@@ -185,7 +185,7 @@ fn demo_transitions_enter_the_replay_with_their_actions() {
     let mut cfg = small_config(Task::NeedlePick, Method::BaseAc);
     cfg.replay.demos = acssil_core::config::DemoReplay::Recorded;
     let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, LearnerDemos::None).unwrap();
-    let before = t.learner.obs_norm.stats_f32();
+    let before = t.learner.normalizers().0.stats_f32();
     t.store_demo_transitions(&set).unwrap();
     assert_eq!(t.replay.size, 3);
     let (o, a) = (Task::NeedlePick.obs_dim(), Task::NeedlePick.act_dim());
@@ -194,7 +194,7 @@ fn demo_transitions_enter_the_replay_with_their_actions() {
     let row = 51 + 7;
     assert_eq!(t.replay.obs[row * o..(row + 1) * o], set.observation[row * o..(row + 1) * o]);
     assert_eq!(t.replay.g[(50 + 7) * 3..(50 + 8) * 3], set.desired_goal[row * 3..(row + 1) * 3]);
-    assert_ne!(t.learner.obs_norm.stats_f32(), before, "base-ac's normaliser saw the demo states");
+    assert_ne!(t.learner.normalizers().0.stats_f32(), before, "base-ac's normaliser saw the demo states");
     assert_eq!(t.replay.actions.len(), 3 * MAX_STEPS * a);
 
     let mut state_only = set.clone();

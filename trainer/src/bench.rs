@@ -122,18 +122,18 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
         let threads = candle_core::utils::get_num_threads();
         let line = serde_json::json!({
             "bench": "update", "task": args.task.name(), "method": method.name(), "batch": 128,
-            "threads": threads, "knn": t.learner.cfg.ssil.knn, "ms_per_update": ms,
+            "threads": threads, "knn": t.learner.cfg().ssil.knn, "ms_per_update": ms,
             "knn_ms_per_update": knn * 1e3 / args.iterations as f64,
         });
         if args.json {
             println!("{line}")
         } else {
-            println!("{method}: {ms:.2} ms per update ({threads} threads, k-NN by {:?})", t.learner.cfg.ssil.knn)
+            println!("{method}: {ms:.2} ms per update ({threads} threads, k-NN by {:?})", t.learner.cfg().ssil.knn)
         }
     }
     // k-NN per batch of 128 queries: kiddo against brute force, same keys, same queries.
     let t = bench_trainer(args.task, Method::AcSsil, &[])?;
-    let matcher = t.learner.matcher().expect("SSIL builds a matcher");
+    let matcher = t.learner.as_ddpg().and_then(|l| l.matcher()).expect("SSIL builds a matcher");
     let mut rng = stream(8, Stream::Replay);
     let batch = t.replay.sample(128, 0.8, &mut rng);
     let rows = t.learner.inputs(&batch.obs, &batch.goal);

@@ -19,8 +19,14 @@ pub const FORMAT: &str = "acssil-checkpoint";
 struct State {
     env_steps: u64,
     episodes: u64,
-    actor_opt_t: u64,
-    critic_opt_t: u64,
+    /// Step count of every optimiser by name.
+    #[serde(default)]
+    optimizer_steps: Vec<(String, u64)>,
+    /// Checkpoints written before `optimizer_steps` (DDPG backbone only).
+    #[serde(default, skip_serializing)]
+    actor_opt_t: Option<u64>,
+    #[serde(default, skip_serializing)]
+    critic_opt_t: Option<u64>,
     obs_norm: Normalizer,
     goal_norm: Normalizer,
     streams: Streams,
@@ -44,10 +50,11 @@ pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()>
     let state = State {
         env_steps: t.env_steps,
         episodes: t.episodes,
-        actor_opt_t: a.actor_opt.t,
-        critic_opt_t: a.critic_opt.t,
-        obs_norm: a.obs_norm.clone(),
-        goal_norm: a.goal_norm.clone(),
+        optimizer_steps: a.optimizer_steps().into_iter().map(|(n, t)| (n.to_string(), t)).collect(),
+        actor_opt_t: None,
+        critic_opt_t: None,
+        obs_norm: a.normalizers().0.clone(),
+        goal_norm: a.normalizers().1.clone(),
         streams: t.streams.clone(),
         replay_size: r.size,
         replay_stored: r.stored,
@@ -105,11 +112,15 @@ pub fn load(
     let state: State = serde_json::from_str(md.get("state").context("checkpoint without state")?)?;
     let mut t = Trainer::new(&cfg, demos(&cfg)?)?;
     restore_params(&st, &t)?;
-    t.learner.actor_opt.t = state.actor_opt_t;
-    t.learner.critic_opt.t = state.critic_opt_t;
-    t.learner.obs_norm = state.obs_norm;
-    t.learner.goal_norm = state.goal_norm;
-    t.learner.rekey();
+    let mut steps = state.optimizer_steps;
+    if steps.is_empty() {
+        steps = [("actor_opt", state.actor_opt_t), ("critic_opt", state.critic_opt_t)]
+            .into_iter()
+            .filter_map(|(n, t)| Some((n.to_string(), t?)))
+            .collect();
+    }
+    t.learner.set_optimizer_steps(&steps)?;
+    t.learner.set_normalizers(state.obs_norm, state.goal_norm);
     t.replay.obs = read(&st, "replay.obs")?;
     t.replay.ag = read(&st, "replay.ag")?;
     t.replay.g = read(&st, "replay.g")?;
@@ -144,9 +155,10 @@ mod tests {
         let bytes = std::fs::read(&path).unwrap();
         let st = SafeTensors::deserialize(&bytes).unwrap();
         let same = base_ac(16);
-        same.learner.actor.layers[0].0.set(&same.learner.actor.layers[0].0.zeros_like().unwrap()).unwrap();
+        let actor = &same.learner.as_ddpg().unwrap().actor;
+        actor.layers[0].0.set(&actor.layers[0].0.zeros_like().unwrap()).unwrap();
         restore_params(&st, &same).unwrap();
-        assert_eq!(same.learner.actor.to_vecs().unwrap(), saved.learner.actor.to_vecs().unwrap());
+        assert_eq!(same.learner.actor_vecs().unwrap(), saved.learner.actor_vecs().unwrap());
         let err = restore_params(&st, &base_ac(32)).unwrap_err().to_string();
         assert!(err.contains("checkpoint tensor actor.0 holds 352 values") && err.contains("[32, 22]"), "{err}");
         std::fs::remove_file(&path).unwrap();

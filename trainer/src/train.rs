@@ -216,7 +216,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             let (mut trainer, rows) =
                 checkpoint::load(&dir.join("checkpoint.safetensors"), |cfg| Ok(run_demos(cfg, demos_path.as_deref())?.1))?;
             if let Some(s) = args.steps {
-                trainer.learner.cfg.train.steps = s;
+                trainer.learner.cfg_mut().train.steps = s;
             }
             if args.keep_demos && !trainer.cfg().replay.keep_demos {
                 let set = load_demos_with_actions(trainer.cfg().task, demos_path.as_deref())?;

@@ -21,8 +21,13 @@ const TINY: &[&str] = &[
 ];
 
 fn train(dir: &Path, steps: &str, method: &str) -> std::process::Output {
+    train_with(dir, steps, method, &[])
+}
+
+fn train_with(dir: &Path, steps: &str, method: &str, extra: &[&str]) -> std::process::Output {
     let mut args = vec!["train", "--task", "needle-pick", "--method", method, "--seed", "4", "--steps", steps, "--out", dir.to_str().unwrap()];
     args.extend_from_slice(TINY);
+    args.extend_from_slice(extra);
     acssil(&args)
 }
 
@@ -100,17 +105,19 @@ fn exported_policy_reads_the_same_in_python() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("100 actions agree"));
 }
 
-/// The baselines from the command line: DEX (her_seq batches, a demo buffer) and CoL (BC
-/// pre-training before the first update) resume exactly; an action-based method refuses a
-/// state-only demo file, naming itself.
+/// The baselines from the command line: DEX (her_seq batches, a demo buffer), CoL (BC
+/// pre-training before the first update), and on the SAC backbone AWAC (an offline phase) and
+/// AMP (discriminator steps) resume exactly; an action-based method refuses a state-only demo
+/// file, naming itself.
 #[test]
 fn baselines_resume_exactly_and_refuse_state_only_demos() {
-    for method in ["dex", "col"] {
+    let extra: &[&str] = &["--set", "awac.offline_steps=20", "--set", "amp.disc_steps=2"];
+    for method in ["dex", "col", "awac", "amp"] {
         let a = fresh_dir(&format!("{method}-a"));
-        let o = train(&a, "600", method);
+        let o = train_with(&a, "600", method, extra);
         assert!(o.status.success(), "{method}: {}", String::from_utf8_lossy(&o.stderr));
         let c = fresh_dir(&format!("{method}-c"));
-        assert!(train(&c, "400", method).status.success());
+        assert!(train_with(&c, "400", method, extra).status.success());
         let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
         assert!(o.status.success(), "{method}: {}", String::from_utf8_lossy(&o.stderr));
         assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "{method}: resumed run diverged");
@@ -149,7 +156,7 @@ fn bad_input_is_refused_with_exit_2() {
         assert!(err.contains(needle), "{args:?}: {err}");
     };
     let d = fresh_dir("bad");
-    expect_2(&["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()], "[possible values: base-ac, actor-ssil, ac-ssil, ddpgbc, col, dex, ac-bc, ac-std]");
+    expect_2(&["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()], "[possible values: base-ac, actor-ssil, ac-ssil, ddpgbc, col, dex, ac-bc, ac-std, awac, amp]");
     expect_2(&["train", "--set", "ssil.k_nieghbours=3", "--out", d.to_str().unwrap()], "unknown config key 'k_nieghbours'");
     expect_2(&["train", "--set", "nope.x=1", "--out", d.to_str().unwrap()], "unknown config section 'nope'");
     expect_2(&["train", "--set", "ddpg.gamma=fast", "--out", d.to_str().unwrap()], "ddpg.gamma=fast");

@@ -84,6 +84,9 @@ impl Ddpg {
     pub fn new(cfg: &Config, demos: LearnerDemos) -> Result<Ddpg> {
         let task = cfg.task;
         let method = cfg.method;
+        if method.backbone() != crate::config::Backbone::Ddpg {
+            return Err(LearnError::Config(format!("{method} is not a DDPG-backbone method")));
+        }
         match (method.guidance(), &demos) {
             (Guidance::None, _) | (Guidance::StateOnly, LearnerDemos::States(_)) | (Guidance::Actions, LearnerDemos::Actions(_)) => {}
             (_, LearnerDemos::None) => return Err(LearnError::NeedsDemos(method)),
@@ -218,15 +221,7 @@ impl Ddpg {
 
     /// Normalised inputs [norm_o(o), norm_g(g)] for a batch.
     pub fn inputs(&self, obs: &[f32], goals: &[f32]) -> Vec<f32> {
-        let (om, os) = self.obs_norm.stats_f32();
-        let (gm, gs) = self.goal_norm.stats_f32();
-        let o = self.task().obs_dim();
-        let mut x = Vec::with_capacity(obs.len() + goals.len());
-        for (ob, g) in obs.chunks_exact(o).zip(goals.chunks_exact(GOAL_DIM)) {
-            crate::learn::norm::normalize_into(ob, &om, &os, &mut x);
-            crate::learn::norm::normalize_into(g, &gm, &gs, &mut x);
-        }
-        x
+        crate::learn::norm::inputs(&self.obs_norm, &self.goal_norm, self.task().obs_dim(), obs, goals)
     }
 
     /// A snapshot of the actor for acting and export.

@@ -130,3 +130,71 @@ pub fn softmin_propagate(queries: &[f32], keys: &[f32], values: &[f32], dim: usi
     }
     out
 }
+
+/// The SAC family's log σ range (the DEX code's StochasticActor).
+pub const LOG_STD_MIN: f64 = -4.0;
+pub const LOG_STD_MAX: f64 = 2.0;
+
+/// log π(a|s) of a = tanh(u), u = μ + σ ε, summed over action dims ([B, 1]):
+/// Σ (-ε²/2 - log σ - log(2π)/2) - Σ 2 (log 2 - u - softplus(-2u)).
+pub fn squashed_log_prob(u: &Tensor, eps: &Tensor, log_std: &Tensor) -> Result<Tensor> {
+    let gaussian = ((eps.sqr()? * -0.5)? - log_std)?.affine(1.0, -0.5 * (2.0 * std::f64::consts::PI).ln())?;
+    let tanh_correction = ((softplus(&(u * -2.0)?)? + u)?.affine(-2.0, 2.0 * std::f64::consts::LN_2)?).neg()?;
+    // log |d tanh(u) / du| = 2 (log 2 - u - softplus(-2u)); subtracted from the Gaussian's.
+    Ok((gaussian.sum_keepdim(D::Minus1)? + tanh_correction.sum_keepdim(D::Minus1)?)?)
+}
+
+/// softplus(x) = max(x, 0) + log(1 + exp(-|x|)), stable for large |x|.
+fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
+    x.relu()? + ((x.abs()?.neg()?.exp()? + 1.0)?.log()?)
+}
+
+/// AWAC's weights over a batch of advantages [B, 1]: softmax_batch(adv / λ) · B.
+pub fn awac_weights(adv: &Tensor, lambda: f32) -> Result<Tensor> {
+    let b = adv.dim(0)? as f64;
+    let scaled = (adv / lambda as f64)?;
+    let shifted = scaled.broadcast_sub(&scaled.max_keepdim(0)?)?.exp()?;
+    Ok((shifted.broadcast_div(&shifted.sum_keepdim(0)?)? * b)?)
+}
+
+/// AMP's style reward max(0, 1 - 0.25 (D(s) - 1)²), no gradient.
+pub fn amp_style_reward(d: &Tensor) -> Result<Tensor> {
+    Ok(((d - 1.0)?.sqr()?.affine(-0.25, 1.0)?.relu()?).detach())
+}
+
+/// AMP's discriminator loss (LSGAN with a gradient penalty, §4.8):
+/// mean (D(s_E) - 1)² + mean (D(s_P) + 1)² + λ_GP mean (||∇_x D(x̂)||₂ - 1)².
+/// ∇_x D of the Linear-Tanh-Linear-Tanh-Linear net is written out, so that the penalty is an
+/// ordinary expression whose gradient reaches every weight.
+pub fn amp_discriminator_loss(
+    disc: &crate::learn::mlp::Mlp,
+    s_expert: &Tensor,
+    s_policy: &Tensor,
+    x_hat: &Tensor,
+    penalty_weight: f32,
+) -> Result<Tensor> {
+    let expert = (disc.forward_tanh(s_expert)? - 1.0)?.sqr()?.mean_all()?;
+    let policy = (disc.forward_tanh(s_policy)? + 1.0)?.sqr()?.mean_all()?;
+    let grad = discriminator_input_gradient(disc, x_hat)?;
+    let norm = (grad.sqr()?.sum_keepdim(D::Minus1)? + 1e-12)?.sqrt()?;
+    let penalty = (norm - 1.0)?.sqr()?.mean_all()?;
+    Ok(((expert + policy)? + (penalty * penalty_weight as f64)?)?)
+}
+
+/// ∂D/∂x for each row of `x`: back through the layers, g ← (g W) ⊙ (1 - h²) at every tanh.
+pub fn discriminator_input_gradient(disc: &crate::learn::mlp::Mlp, x: &Tensor) -> Result<Tensor> {
+    let mut hidden = vec![];
+    let mut h = x.clone();
+    let last = disc.layers.len() - 1;
+    for (w, b) in &disc.layers[..last] {
+        h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?.tanh()?;
+        hidden.push(h.clone());
+    }
+    // dD/dh_last = w_last (one output): [1, H] broadcast to the batch.
+    let mut g = disc.layers[last].0.as_tensor().broadcast_as((x.dim(0)?, disc.layers[last].0.dim(1)?))?;
+    for (l, h) in hidden.iter().enumerate().rev() {
+        g = (g * (1.0 - h.sqr()?)?)?;
+        g = g.matmul(disc.layers[l].0.as_tensor())?;
+    }
+    Ok(g)
+}

@@ -45,6 +45,27 @@ impl Mlp {
         self.forward_with(x, |t| t.detach())
     }
 
+    /// Linear-Tanh-...-Linear (AMP's discriminator).
+    pub fn forward_tanh(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_tanh_with(x, |t| t.clone())
+    }
+
+    pub fn forward_tanh_frozen(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_tanh_with(x, |t| t.detach())
+    }
+
+    fn forward_tanh_with(&self, x: &Tensor, param: impl Fn(&Tensor) -> Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        let last = self.layers.len() - 1;
+        for (i, (w, b)) in self.layers.iter().enumerate() {
+            h = h.apply_op2(&param(w.as_tensor()), Linear)?.apply_op2(&param(b.as_tensor()), BiasAdd { relu: false })?;
+            if i < last {
+                h = h.tanh()?;
+            }
+        }
+        Ok(h)
+    }
+
     fn forward_with(&self, x: &Tensor, param: impl Fn(&Tensor) -> Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         let last = self.layers.len() - 1;

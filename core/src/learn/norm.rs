@@ -74,6 +74,18 @@ impl Normalizer {
     }
 }
 
+/// Normalised network inputs [norm_o(o), norm_g(g)] for a batch of observations and goals.
+pub fn inputs(obs_norm: &Normalizer, goal_norm: &Normalizer, obs_dim: usize, obs: &[f32], goals: &[f32]) -> Vec<f32> {
+    let (om, os) = obs_norm.stats_f32();
+    let (gm, gs) = goal_norm.stats_f32();
+    let mut x = Vec::with_capacity(obs.len() + goals.len());
+    for (ob, g) in obs.chunks_exact(obs_dim).zip(goals.chunks_exact(crate::env::GOAL_DIM)) {
+        normalize_into(ob, &om, &os, &mut x);
+        normalize_into(g, &gm, &gs, &mut x);
+    }
+    x
+}
+
 /// clip((x - mean) / std, -5, 5) with the raw pre-clip, in f32 (the same arithmetic everywhere).
 pub fn normalize_into(x: &[f32], mean: &[f32], std: &[f32], out: &mut Vec<f32>) {
     for ((&v, &m), &s) in x.iter().zip(mean).zip(std) {

@@ -45,6 +45,11 @@ impl Policy {
 
     /// π(s) for a normalised input: ReLU between layers, tanh at the end.
     pub fn forward(&self, input: &[f32]) -> Vec<f32> {
+        self.forward_raw(input).into_iter().map(libm::tanhf).collect()
+    }
+
+    /// The last layer's outputs before the tanh (the SAC family's μ and log σ heads).
+    pub fn forward_raw(&self, input: &[f32]) -> Vec<f32> {
         let mut h = input.to_vec();
         let last = self.layers.len() - 1;
         for (l, layer) in self.layers.iter().enumerate() {
@@ -55,7 +60,7 @@ impl Policy {
                 for (w, x) in row.iter().zip(&h) {
                     acc += w * x;
                 }
-                out.push(if l < last { acc.max(0.0) } else { libm::tanhf(acc) });
+                out.push(if l < last { acc.max(0.0) } else { acc });
             }
             h = out;
         }

@@ -154,6 +154,20 @@ impl Replay {
         Some(replay)
     }
 
+    /// The demo states of `d` as a buffer to draw HER-relabelled states from (AMP's expert
+    /// batches). The file's actions never reach it: its action slots hold zeros, which no
+    /// state-only learner reads.
+    pub fn from_demo_states(d: &StateDemos) -> Replay {
+        let mut replay = Replay::new(d.task, d.episodes.max(1) * T);
+        let mut unused = Rng32::from_seed(0); // capacity = episodes: no slot is replaced
+        for e in 0..d.episodes {
+            let mut ep = Episode::demo_states(d, e);
+            ep.actions = vec![0.0; T * d.task.act_dim()];
+            replay.store(&ep, &mut unused);
+        }
+        replay
+    }
+
     /// Draws (episode, t, t_goal) index triples; t_goal = None keeps the episode's goal.
     pub fn sample_indices(size: usize, n: usize, future_p: f32, rng: &mut Rng32) -> Vec<(usize, usize, Option<usize>)> {
         Self::sample_indices_with(Sampler::Her, size, n, future_p, rng)

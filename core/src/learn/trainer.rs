@@ -6,7 +6,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::Config;
 use crate::demos::{DemoSet, LearnerDemos};
 use crate::env::{Env, MAX_STEPS};
-use crate::learn::ddpg::{Ddpg, UpdateStats};
+use crate::learn::ddpg::UpdateStats;
+use crate::learn::learner::Learner;
 use crate::learn::error::{LearnError, Result};
 use crate::learn::replay::{Episode, Replay};
 use crate::seed::{stream, Rng32, Stream};
@@ -48,7 +49,7 @@ pub struct EpisodeOutcome {
 
 /// The training loop's state: everything a checkpoint must hold.
 pub struct Trainer {
-    pub learner: Ddpg,
+    pub learner: Learner,
     pub replay: Replay,
     pub streams: Streams,
     pub env_steps: u64,
@@ -59,7 +60,7 @@ pub struct Trainer {
 impl Trainer {
     pub fn new(cfg: &Config, demos: LearnerDemos) -> Result<Trainer> {
         Ok(Trainer {
-            learner: Ddpg::new(cfg, demos)?,
+            learner: Learner::new(cfg, demos)?,
             replay: Replay::new(cfg.task, cfg.replay.capacity),
             streams: Streams::new(cfg.seed),
             env_steps: 0,
@@ -69,7 +70,7 @@ impl Trainer {
     }
 
     pub fn cfg(&self) -> &Config {
-        &self.learner.cfg
+        self.learner.cfg()
     }
 
     /// `replay.demos = "recorded"`: stores every demo episode, actions included, in
@@ -119,7 +120,7 @@ impl Trainer {
             return Err(LearnError::Config("the buffer does not start with this demo file's episodes".into()));
         }
         self.replay.pin(set.episodes).map_err(LearnError::Config)?;
-        self.learner.cfg.replay.keep_demos = true;
+        self.learner.cfg_mut().replay.keep_demos = true;
         Ok(())
     }
 
@@ -129,8 +130,7 @@ impl Trainer {
         let task = self.cfg().task;
         let seed_phase = self.episodes < self.cfg().train.seed_episodes;
         let first_update = self.episodes == self.cfg().train.seed_episodes;
-        let policy = self.learner.policy(self.env_steps)?;
-        let sigma = self.cfg().ddpg.noise_eps;
+        let explorer = self.learner.explorer(self.env_steps)?;
         let t0 = now();
         let mut obs = self.env.reset(self.streams.env.next_u64());
         let mut ep = Episode::default();
@@ -142,7 +142,7 @@ impl Trainer {
             let action: Vec<f32> = if seed_phase {
                 (0..task.act_dim()).map(|_| self.streams.actions.uniform(-1.0, 1.0)).collect()
             } else {
-                policy.explore(&obs.observation, &obs.desired_goal, sigma, &mut self.streams.noise)
+                explorer.act(&obs.observation, &obs.desired_goal, &mut self.streams.noise)
             };
             let step = self.env.step(&action).expect("actions are clipped and finite");
             ep.actions.extend_from_slice(&action);
@@ -163,6 +163,7 @@ impl Trainer {
             self.learner.before_first_update(&mut self.streams.replay, self.env_steps)?;
         }
         if !seed_phase {
+            self.learner.before_updates(&self.replay, &mut self.streams.replay, self.env_steps)?;
             let n = self.cfg().train.updates_per_episode;
             let mut sum = UpdateStats::default();
             for _ in 0..n {
