@@ -2,7 +2,10 @@
 //! numbers for each new loss term, what each method may read of the demos, and that every
 //! one of them trains deterministically.
 
-use acssil_core::config::{Config, Method, MatchSpace};
+mod common;
+use common::*;
+
+use acssil_core::config::{MatchSpace, Method};
 use acssil_core::demos::{collect, DemoSet, LearnerDemos};
 use acssil_core::env::{Task, GOAL_DIM, MAX_STEPS};
 use acssil_core::learn::ddpg::Ddpg;
@@ -13,27 +16,6 @@ use acssil_core::learn::norm::Normalizer;
 use acssil_core::learn::trainer::Trainer;
 use acssil_core::seed::Rng32;
 use candle_core::{Device, Tensor};
-
-fn t2(rows: &[&[f32]]) -> Tensor {
-    let cols = rows[0].len();
-    let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
-    Tensor::from_vec(flat, (rows.len(), cols), &Device::Cpu).unwrap()
-}
-
-fn col(t: &Tensor) -> Vec<f32> {
-    t.flatten_all().unwrap().to_vec1().unwrap()
-}
-
-fn close(a: f32, b: f32) -> bool {
-    (a - b).abs() < 1e-4
-}
-
-fn small_config(task: Task, method: Method) -> Config {
-    let mut cfg = Config { task, method, seed: 3, ..Default::default() };
-    cfg.ddpg.hidden = 32;
-    cfg.ddpg.batch_size = 16;
-    cfg
-}
 
 fn demo_set(task: Task, episodes: usize) -> DemoSet {
     collect(task, episodes, 2, true, &mut |_, _| {}).unwrap()
@@ -218,18 +200,20 @@ fn col_pretraining_clones_the_demo_actions() {
     assert_eq!(ddpgbc.before_first_update(&mut Rng32::from_seed(5), 0).unwrap(), None);
 }
 
-/// Every new method trains: finite losses, a label distance that is measured, and the same
-/// numbers from the same seed.
+/// Every new method, on either backbone, trains: finite losses, a label distance that is
+/// measured (DDPG backbone), and the same numbers from the same seed.
 #[test]
 fn every_baseline_trains_deterministically() {
     let task = Task::NeedlePick;
     let set = demo_set(task, 2);
-    for method in [Method::Ddpgbc, Method::Col, Method::Dex, Method::AcBc, Method::AcStd] {
+    for method in [Method::Ddpgbc, Method::Col, Method::Dex, Method::AcBc, Method::AcStd, Method::Awac, Method::Amp] {
         let run = || {
             let mut cfg = small_config(task, method);
             cfg.train.seed_episodes = 2;
             cfg.train.updates_per_episode = 3;
             cfg.guidance.col_pretrain_steps = 5;
+            cfg.awac.offline_steps = 5;
+            cfg.amp.disc_steps = 2;
             let mut t = Trainer::new(&cfg, LearnerDemos::for_method(method, set.clone()).unwrap()).unwrap();
             t.store_demo_transitions(&set).unwrap();
             let mut out = vec![];
@@ -241,7 +225,9 @@ fn every_baseline_trains_deterministically() {
         let (stats, actor) = run();
         let last = stats.last().unwrap().expect("updates after the seed episodes");
         assert!(last.critic_loss.is_finite() && last.actor_loss.is_finite(), "{method}: {last:?}");
-        assert!(last.ssil_distance > 0.0, "{method} measures its label distance: {last:?}");
+        if method.backbone() == acssil_core::config::Backbone::Ddpg {
+            assert!(last.ssil_distance > 0.0, "{method} measures its label distance: {last:?}");
+        }
         assert_eq!((stats, actor), run(), "{method}: same seed, same numbers");
     }
 }

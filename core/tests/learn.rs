@@ -1,24 +1,17 @@
 //! The learner's maths with worked numbers, the SSIL labels against a by-hand computation,
 //! and a probe problem that DDPG must solve.
 
-use acssil_core::config::{ActionDistance, Config, Method};
+mod common;
+use common::*;
+
+use acssil_core::config::{ActionDistance, Method};
 use acssil_core::demos::{collect, LearnerDemos};
 use acssil_core::env::{Task, MAX_STEPS};
 use acssil_core::learn::ddpg::Ddpg;
 use acssil_core::learn::losses::{action_distance, actor_loss, critic_target};
-use acssil_core::learn::replay::{Episode, Replay};
+use acssil_core::learn::replay::Replay;
 use acssil_core::seed::Rng32;
 use candle_core::{Device, Tensor};
-
-fn t2(rows: &[&[f32]]) -> Tensor {
-    let cols = rows[0].len();
-    let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
-    Tensor::from_vec(flat, (rows.len(), cols), &Device::Cpu).unwrap()
-}
-
-fn col(t: &Tensor) -> Vec<f32> {
-    t.flatten_all().unwrap().to_vec1().unwrap()
-}
 
 #[test]
 fn action_distances_worked_numbers() {
@@ -59,13 +52,6 @@ fn actor_loss_worked_numbers() {
     assert!((l.ssil_distance.unwrap().to_scalar::<f32>().unwrap() - 0.25).abs() < 1e-6);
     assert!((l.total.to_scalar::<f32>().unwrap() - 4.5).abs() < 1e-6);
     assert!((l.q_mean.to_scalar::<f32>().unwrap() + 3.0).abs() < 1e-6);
-}
-
-fn small_config(task: Task, method: Method) -> Config {
-    let mut cfg = Config { task, method, seed: 3, ..Default::default() };
-    cfg.ddpg.hidden = 32;
-    cfg.ddpg.batch_size = 16;
-    cfg
 }
 
 #[test]
@@ -127,36 +113,15 @@ fn ddpg_solves_a_probe_problem() {
     let mut learner = Ddpg::new(&cfg, LearnerDemos::None).unwrap();
     let mut replay = Replay::new(task, 100_000);
     let mut rng = Rng32::from_seed(11);
-    for _ in 0..40 {
-        let mut ep = Episode::default();
-        let goal = [1.0f32, 2.0, 3.0];
-        for t in 0..=MAX_STEPS {
-            ep.obs.extend((0..19).map(|_| rng.normal()));
-            if t < MAX_STEPS {
-                let a: Vec<f32> = (0..5).map(|_| rng.uniform(-1.0, 1.0)).collect();
-                ep.actions.extend_from_slice(&a);
-                ep.g.extend_from_slice(&goal);
-            }
-        }
-        // ag[t+1] = goal iff action t pushed right.
-        ep.ag.extend_from_slice(&[0.0, 0.0, 0.0]);
-        for t in 0..MAX_STEPS {
-            let hit = ep.actions[t * 5] > 0.0;
-            ep.ag.extend_from_slice(if hit { &goal } else { &[0.0, 0.0, 0.0] });
-        }
-        learner.update_normalizers(&ep, &mut rng);
-        replay.store(&ep, &mut rng);
-    }
+    probe_episodes(&mut rng, &mut |ep, rng| {
+        learner.update_normalizers(ep, rng);
+        replay.store(ep, rng);
+    });
     let mut sample_rng = Rng32::from_seed(12);
     for _ in 0..400 {
         learner.update(&replay, &mut sample_rng, 0, &|| 0.0).unwrap();
     }
-    let policy = learner.policy(0).unwrap();
-    let mut pushes = 0;
-    for _ in 0..50 {
-        let obs: Vec<f32> = (0..19).map(|_| rng.normal()).collect();
-        pushes += (policy.act(&obs, &[1.0, 2.0, 3.0])[0] > 0.3) as usize;
-    }
+    let pushes = probe_pushes(&learner.policy(0).unwrap(), &mut rng);
     assert!(pushes >= 45, "the actor learned to push right in {pushes}/50 states");
 }
 

@@ -1,37 +1,18 @@
 //! The SAC backbone and its methods (AWAC, AMP): worked numbers for each loss term, the
 //! probe problem, AWAC's offline phase, the exported policy, and determinism.
 
-use acssil_core::config::{Config, Method};
+mod common;
+use common::*;
+
+use acssil_core::config::Method;
 use acssil_core::demos::{collect, LearnerDemos};
 use acssil_core::env::{Task, GOAL_DIM, MAX_STEPS};
 use acssil_core::learn::losses::{amp_style_reward, awac_weights, discriminator_input_gradient, squashed_log_prob};
 use acssil_core::learn::mlp::Mlp;
-use acssil_core::learn::replay::{Episode, Replay};
+use acssil_core::learn::replay::Replay;
 use acssil_core::learn::sac::Sac;
-use acssil_core::learn::trainer::Trainer;
 use acssil_core::seed::Rng32;
 use candle_core::{Device, Tensor};
-
-fn t2(rows: &[&[f32]]) -> Tensor {
-    let cols = rows[0].len();
-    let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
-    Tensor::from_vec(flat, (rows.len(), cols), &Device::Cpu).unwrap()
-}
-
-fn col(t: &Tensor) -> Vec<f32> {
-    t.flatten_all().unwrap().to_vec1().unwrap()
-}
-
-fn close(a: f32, b: f32) -> bool {
-    (a - b).abs() < 1e-4
-}
-
-fn small_config(task: Task, method: Method) -> Config {
-    let mut cfg = Config { task, method, seed: 3, ..Default::default() };
-    cfg.ddpg.hidden = 32;
-    cfg.ddpg.batch_size = 16;
-    cfg
-}
 
 fn demos_for(task: Task, method: Method, episodes: usize) -> LearnerDemos {
     LearnerDemos::for_method(method, collect(task, episodes, 2, true, &mut |_, _| {}).unwrap()).unwrap()
@@ -106,25 +87,10 @@ fn sac_solves_the_probe_problem() {
     let mut learner = Sac::new(&cfg, demos_for(task, Method::Amp, 1)).unwrap();
     let mut replay = Replay::new(task, 100_000);
     let mut rng = Rng32::from_seed(11);
-    for _ in 0..40 {
-        let mut ep = Episode::default();
-        let goal = [1.0f32, 2.0, 3.0];
-        for t in 0..=MAX_STEPS {
-            ep.obs.extend((0..19).map(|_| rng.normal()));
-            if t < MAX_STEPS {
-                let a: Vec<f32> = (0..5).map(|_| rng.uniform(-1.0, 1.0)).collect();
-                ep.actions.extend_from_slice(&a);
-                ep.g.extend_from_slice(&goal);
-            }
-        }
-        ep.ag.extend_from_slice(&[0.0, 0.0, 0.0]);
-        for t in 0..MAX_STEPS {
-            let hit = ep.actions[t * 5] > 0.0;
-            ep.ag.extend_from_slice(if hit { &goal } else { &[0.0, 0.0, 0.0] });
-        }
-        learner.update_normalizers(&ep, &mut rng);
-        replay.store(&ep, &mut rng);
-    }
+    probe_episodes(&mut rng, &mut |ep, rng| {
+        learner.update_normalizers(ep, rng);
+        replay.store(ep, rng);
+    });
     let mut sample_rng = Rng32::from_seed(12);
     for _ in 0..600 {
         let s = learner.update(&replay, &mut sample_rng, 0).unwrap();
@@ -132,11 +98,7 @@ fn sac_solves_the_probe_problem() {
     }
     let policy = learner.policy(0).unwrap();
     assert_eq!(policy.layers.last().unwrap().fan_out, 5, "the export holds μ only");
-    let mut pushes = 0;
-    for _ in 0..50 {
-        let obs: Vec<f32> = (0..19).map(|_| rng.normal()).collect();
-        pushes += (policy.act(&obs, &[1.0, 2.0, 3.0])[0] > 0.3) as usize;
-    }
+    let pushes = probe_pushes(&policy, &mut rng);
     assert!(pushes >= 45, "tanh(μ) pushes right in {pushes}/50 states");
 }
 
@@ -184,30 +146,4 @@ fn awac_offline_phase_moves_the_actor_towards_the_demos() {
     learner.before_first_update(&mut Rng32::from_seed(5), 0).unwrap().expect("AWAC has an offline phase");
     let after = gap(&learner);
     assert!(after < 0.5 * before, "gap to the demo actions {before} -> {after}");
-}
-
-#[test]
-fn sac_methods_train_deterministically() {
-    let task = Task::NeedlePick;
-    let set = collect(task, 2, 2, true, &mut |_, _| {}).unwrap();
-    for method in [Method::Awac, Method::Amp] {
-        let run = || {
-            let mut cfg = small_config(task, method);
-            cfg.train.seed_episodes = 2;
-            cfg.train.updates_per_episode = 3;
-            cfg.awac.offline_steps = 5;
-            cfg.amp.disc_steps = 2;
-            let mut t = Trainer::new(&cfg, LearnerDemos::for_method(method, set.clone()).unwrap()).unwrap();
-            t.store_demo_transitions(&set).unwrap();
-            let mut out = vec![];
-            for _ in 0..4 {
-                out.push(t.train_episode(&|| 0.0).unwrap().update);
-            }
-            (out, t.learner.actor_vecs().unwrap())
-        };
-        let (stats, actor) = run();
-        let last = stats.last().unwrap().expect("updates after the seed episodes");
-        assert!(last.critic_loss.is_finite() && last.actor_loss.is_finite(), "{method}: {last:?}");
-        assert_eq!((stats, actor), run(), "{method}: same seed, same numbers");
-    }
 }

@@ -8,7 +8,7 @@ use candle_core::{Device, Tensor, Var};
 
 use crate::config::{ActionDistance, Config, Guidance, Method};
 use crate::demos::LearnerDemos;
-use crate::env::{Task, GOAL_DIM, MAX_STEPS};
+use crate::env::{Task, GOAL_DIM};
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::knn::Matcher;
 use crate::learn::labels::{SsilLabels, TransitionDistances};
@@ -17,7 +17,7 @@ use crate::learn::losses::{
 };
 use crate::learn::mlp::{Adam, Mlp};
 use crate::learn::norm::Normalizer;
-use crate::learn::policy::{Dense, Policy, PolicyInfo};
+use crate::learn::policy::{Policy, PolicyInfo};
 use crate::learn::replay::{Batch, Episode, Replay, Sampler};
 use crate::seed::{stream, Rng32, Stream};
 
@@ -177,18 +177,8 @@ impl Ddpg {
     /// Adds 50 HER-relabelled (o, g) samples of `ep` to the normalisers (DEX's
     /// `update_normalizer`); `rekey` then moves the demo keys into the new space.
     pub fn update_normalizers(&mut self, ep: &Episode, rng: &mut Rng32) {
-        let o = self.task().obs_dim();
-        let (mut obs, mut goals) = (vec![], vec![]);
-        for (_, t, future) in Replay::sample_indices_with(self.sampler(), 1, MAX_STEPS, self.cfg.replay.her_future_p, rng) {
-            obs.extend_from_slice(&ep.obs[t * o..(t + 1) * o]);
-            let g = match future {
-                Some(tf) => &ep.ag[tf * 3..tf * 3 + 3],
-                None => &ep.g[t * 3..t * 3 + 3],
-            };
-            goals.extend_from_slice(g);
-        }
-        self.obs_norm.update(&obs);
-        self.goal_norm.update(&goals);
+        let (sampler, p) = (self.sampler(), self.cfg.replay.her_future_p);
+        crate::learn::norm::update_from_episode((&mut self.obs_norm, &mut self.goal_norm), ep, sampler, p, rng);
     }
 
     /// Re-keys the demo states in the current normalised space (SSIL and AC-STD; the
@@ -226,32 +216,14 @@ impl Ddpg {
 
     /// A snapshot of the actor for acting and export.
     pub fn policy(&self, steps: u64) -> Result<Policy> {
-        let params = self.actor.to_vecs()?;
-        let shapes = self.actor.shapes();
-        let layers = params
-            .chunks_exact(2)
-            .zip(shapes.chunks_exact(2))
-            .map(|(p, s)| Dense { weight: p[0].clone(), bias: p[1].clone(), fan_in: s[0][1], fan_out: s[0][0] })
-            .collect();
-        let (obs_mean, obs_std) = self.obs_norm.stats_f32();
-        let (goal_mean, goal_std) = self.goal_norm.stats_f32();
-        Ok(Policy {
-            task: self.task(),
-            layers,
-            obs_mean,
-            obs_std,
-            goal_mean,
-            goal_std,
-            info: PolicyInfo { method: self.cfg.method.name().into(), steps, seed: self.cfg.seed },
-        })
+        let info = PolicyInfo { method: self.cfg.method.name().into(), steps, seed: self.cfg.seed };
+        Ok(Policy::snapshot(self.task(), &self.actor, &self.obs_norm, &self.goal_norm, info)?)
     }
 
     /// Every trained tensor by name (networks, targets, Adam moments), for checkpoints.
     pub fn params(&self) -> Vec<(String, Var)> {
         let mut named = vec![];
-        let mut add = |prefix: &str, vars: Vec<Var>| {
-            named.extend(vars.into_iter().enumerate().map(|(i, v)| (format!("{prefix}.{i}"), v)));
-        };
+        let mut add = |prefix: &str, vars: Vec<Var>| crate::learn::mlp::add_named(&mut named, prefix, vars);
         add("actor", self.actor.vars());
         add("actor_target", self.actor_target.vars());
         add("critic", self.critic.vars());

@@ -107,6 +107,11 @@ impl Mlp {
     }
 }
 
+/// Appends `vars` as `prefix.0`, `prefix.1`, ... (the names checkpoints store them under).
+pub fn add_named(named: &mut Vec<(String, Var)>, prefix: &str, vars: Vec<Var>) {
+    named.extend(vars.into_iter().enumerate().map(|(i, v)| (format!("{prefix}.{i}"), v)));
+}
+
 /// Adam (Kingma & Ba), the same update as candle-nn's AdamW with no weight decay; written
 /// here because exact resume needs the moments, which candle-nn keeps private.
 #[derive(Debug)]

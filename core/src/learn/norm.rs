@@ -74,6 +74,30 @@ impl Normalizer {
     }
 }
 
+/// DEX's `update_normalizer`: 50 HER-relabelled (o, g) samples of `ep`, drawn as `sampler`
+/// draws transitions, added to the observation and goal statistics.
+pub fn update_from_episode(
+    (obs_norm, goal_norm): (&mut Normalizer, &mut Normalizer),
+    ep: &crate::learn::replay::Episode,
+    sampler: crate::learn::replay::Sampler,
+    future_p: f32,
+    rng: &mut crate::seed::Rng32,
+) {
+    use crate::learn::replay::Replay;
+    let o = obs_norm.dim();
+    let (mut obs, mut goals) = (vec![], vec![]);
+    for (_, t, future) in Replay::sample_indices_with(sampler, 1, crate::env::MAX_STEPS, future_p, rng) {
+        obs.extend_from_slice(&ep.obs[t * o..(t + 1) * o]);
+        let g = match future {
+            Some(tf) => &ep.ag[tf * 3..tf * 3 + 3],
+            None => &ep.g[t * 3..t * 3 + 3],
+        };
+        goals.extend_from_slice(g);
+    }
+    obs_norm.update(&obs);
+    goal_norm.update(&goals);
+}
+
 /// Normalised network inputs [norm_o(o), norm_g(g)] for a batch of observations and goals.
 pub fn inputs(obs_norm: &Normalizer, goal_norm: &Normalizer, obs_dim: usize, obs: &[f32], goals: &[f32]) -> Vec<f32> {
     let (om, os) = obs_norm.stats_f32();

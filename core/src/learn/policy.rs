@@ -35,6 +35,26 @@ pub struct Policy {
 }
 
 impl Policy {
+    /// The actor's current weights with the normalisers' statistics.
+    pub fn snapshot(
+        task: Task,
+        actor: &crate::learn::mlp::Mlp,
+        obs_norm: &crate::learn::norm::Normalizer,
+        goal_norm: &crate::learn::norm::Normalizer,
+        info: PolicyInfo,
+    ) -> candle_core::Result<Policy> {
+        let params = actor.to_vecs()?;
+        let shapes = actor.shapes();
+        let layers = params
+            .chunks_exact(2)
+            .zip(shapes.chunks_exact(2))
+            .map(|(p, s)| Dense { weight: p[0].clone(), bias: p[1].clone(), fan_in: s[0][1], fan_out: s[0][0] })
+            .collect();
+        let (obs_mean, obs_std) = obs_norm.stats_f32();
+        let (goal_mean, goal_std) = goal_norm.stats_f32();
+        Ok(Policy { task, layers, obs_mean, obs_std, goal_mean, goal_std, info })
+    }
+
     /// The normalised network input [norm_o(o), norm_g(g)].
     pub fn input(&self, obs: &[f32], goal: &[f32]) -> Vec<f32> {
         let mut x = Vec::with_capacity(obs.len() + goal.len());

@@ -7,14 +7,14 @@ use candle_core::{Device, Tensor, Var};
 
 use crate::config::{Config, Method};
 use crate::demos::LearnerDemos;
-use crate::env::{Task, GOAL_DIM, MAX_STEPS};
+use crate::env::{Task, GOAL_DIM};
 use crate::learn::ddpg::UpdateStats;
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::losses::{amp_style_reward, awac_weights, squashed_log_prob, LOG_STD_MAX, LOG_STD_MIN};
 use crate::learn::mlp::{Adam, Mlp};
 use crate::learn::norm::Normalizer;
-use crate::learn::policy::{Dense, Policy, PolicyInfo};
-use crate::learn::replay::{Batch, Episode, Replay};
+use crate::learn::policy::{Policy, PolicyInfo};
+use crate::learn::replay::{Batch, Episode, Replay, Sampler};
 use crate::seed::{stream, Rng32, Stream};
 
 /// What the SAC backbone adds per method.
@@ -112,20 +112,10 @@ impl Sac {
         self.cfg.task
     }
 
-    /// As `Ddpg::update_normalizers`: 50 HER-relabelled (o, g) samples of `ep`.
+    /// As `Ddpg::update_normalizers` (the `her` sampler).
     pub fn update_normalizers(&mut self, ep: &Episode, rng: &mut Rng32) {
-        let o = self.task().obs_dim();
-        let (mut obs, mut goals) = (vec![], vec![]);
-        for (_, t, future) in Replay::sample_indices(1, MAX_STEPS, self.cfg.replay.her_future_p, rng) {
-            obs.extend_from_slice(&ep.obs[t * o..(t + 1) * o]);
-            let g = match future {
-                Some(tf) => &ep.ag[tf * 3..tf * 3 + 3],
-                None => &ep.g[t * 3..t * 3 + 3],
-            };
-            goals.extend_from_slice(g);
-        }
-        self.obs_norm.update(&obs);
-        self.goal_norm.update(&goals);
+        let p = self.cfg.replay.her_future_p;
+        crate::learn::norm::update_from_episode((&mut self.obs_norm, &mut self.goal_norm), ep, Sampler::Her, p, rng);
     }
 
     pub fn inputs(&self, obs: &[f32], goals: &[f32]) -> Vec<f32> {
@@ -145,31 +135,13 @@ impl Sac {
 
     /// Both heads (2A outputs), for exploration.
     pub fn full_policy(&self, steps: u64) -> Result<Policy> {
-        let params = self.actor.to_vecs()?;
-        let shapes = self.actor.shapes();
-        let layers = params
-            .chunks_exact(2)
-            .zip(shapes.chunks_exact(2))
-            .map(|(p, s)| Dense { weight: p[0].clone(), bias: p[1].clone(), fan_in: s[0][1], fan_out: s[0][0] })
-            .collect();
-        let (obs_mean, obs_std) = self.obs_norm.stats_f32();
-        let (goal_mean, goal_std) = self.goal_norm.stats_f32();
-        Ok(Policy {
-            task: self.task(),
-            layers,
-            obs_mean,
-            obs_std,
-            goal_mean,
-            goal_std,
-            info: PolicyInfo { method: self.cfg.method.name().into(), steps, seed: self.cfg.seed },
-        })
+        let info = PolicyInfo { method: self.cfg.method.name().into(), steps, seed: self.cfg.seed };
+        Ok(Policy::snapshot(self.task(), &self.actor, &self.obs_norm, &self.goal_norm, info)?)
     }
 
     pub fn params(&self) -> Vec<(String, Var)> {
         let mut named = vec![];
-        let mut add = |prefix: &str, vars: Vec<Var>| {
-            named.extend(vars.into_iter().enumerate().map(|(i, v)| (format!("{prefix}.{i}"), v)));
-        };
+        let mut add = |prefix: &str, vars: Vec<Var>| crate::learn::mlp::add_named(&mut named, prefix, vars);
         add("actor", self.actor.vars());
         add("critic1", self.critic1.vars());
         add("critic2", self.critic2.vars());
