@@ -55,14 +55,32 @@ enum Imitation {
     Std { distances: TransitionDistances },
 }
 
-/// A minibatch as tensors, with its normalised rows.
-struct BatchTensors {
-    s_rows: Vec<f32>,
-    s2_rows: Vec<f32>,
-    s: Tensor,
-    s2: Tensor,
-    a: Tensor,
-    r: Tensor,
+/// A minibatch as tensors, with its normalised rows (both backbones).
+pub(crate) struct BatchTensors {
+    pub s_rows: Vec<f32>,
+    pub s2_rows: Vec<f32>,
+    pub s: Tensor,
+    pub s2: Tensor,
+    pub a: Tensor,
+    pub r: Tensor,
+}
+
+impl BatchTensors {
+    /// `inputs` normalises (observations, goals) into network rows.
+    pub fn new(batch: Batch, task: Task, inputs: impl Fn(&[f32], &[f32]) -> Vec<f32>, device: &Device) -> Result<BatchTensors> {
+        let n = batch.rewards.len();
+        let (d, a_dim) = (task.obs_dim() + GOAL_DIM, task.act_dim());
+        let s_rows = inputs(&batch.obs, &batch.goal);
+        let s2_rows = inputs(&batch.obs_next, &batch.goal);
+        Ok(BatchTensors {
+            s: Tensor::from_slice(&s_rows, (n, d), device)?,
+            s2: Tensor::from_slice(&s2_rows, (n, d), device)?,
+            a: Tensor::from_vec(batch.actions, (n, a_dim), device)?,
+            r: Tensor::from_vec(batch.rewards, (n, 1), device)?,
+            s_rows,
+            s2_rows,
+        })
+    }
 }
 
 /// Actor, critic, their targets and optimisers, the normalisers and the imitation term.
@@ -278,18 +296,7 @@ impl Ddpg {
     }
 
     fn tensors(&self, batch: Batch) -> Result<BatchTensors> {
-        let n = batch.rewards.len();
-        let (d, a_dim) = (self.task().obs_dim() + GOAL_DIM, self.task().act_dim());
-        let s_rows = self.inputs(&batch.obs, &batch.goal);
-        let s2_rows = self.inputs(&batch.obs_next, &batch.goal);
-        Ok(BatchTensors {
-            s: Tensor::from_slice(&s_rows, (n, d), &self.device)?,
-            s2: Tensor::from_slice(&s2_rows, (n, d), &self.device)?,
-            a: Tensor::from_vec(batch.actions, (n, a_dim), &self.device)?,
-            r: Tensor::from_vec(batch.rewards, (n, 1), &self.device)?,
-            s_rows,
-            s2_rows,
-        })
+        BatchTensors::new(batch, self.task(), |o, g| self.inputs(o, g), &self.device)
     }
 
     /// (a', Q'(s', a')) with a' = π'(s'), both targets, no gradient.

@@ -8,13 +8,13 @@ use candle_core::{Device, Tensor, Var};
 use crate::config::{Config, Method};
 use crate::demos::LearnerDemos;
 use crate::env::{Task, GOAL_DIM};
-use crate::learn::ddpg::UpdateStats;
+use crate::learn::ddpg::{BatchTensors, UpdateStats};
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::losses::{amp_style_reward, awac_weights, squashed_log_prob, LOG_STD_MAX, LOG_STD_MIN};
 use crate::learn::mlp::{Adam, Mlp};
 use crate::learn::norm::Normalizer;
 use crate::learn::policy::{Policy, PolicyInfo};
-use crate::learn::replay::{Batch, Episode, Replay, Sampler};
+use crate::learn::replay::{Episode, Replay, Sampler};
 use crate::seed::{stream, Rng32, Stream};
 
 /// What the SAC backbone adds per method.
@@ -209,16 +209,6 @@ impl Sac {
         Ok(if frozen || target { (c1.forward_frozen(&x)?, c2.forward_frozen(&x)?) } else { (c1.forward(&x)?, c2.forward(&x)?) })
     }
 
-    fn tensors(&self, batch: &Batch) -> Result<(Tensor, Tensor, Tensor, Tensor)> {
-        let n = batch.rewards.len();
-        let (d, a) = (self.task().obs_dim() + GOAL_DIM, self.task().act_dim());
-        let s = Tensor::from_vec(self.inputs(&batch.obs, &batch.goal), (n, d), &self.device)?;
-        let s2 = Tensor::from_vec(self.inputs(&batch.obs_next, &batch.goal), (n, d), &self.device)?;
-        let act = Tensor::from_slice(&batch.actions, (n, a), &self.device)?;
-        let r = Tensor::from_slice(&batch.rewards, (n, 1), &self.device)?;
-        Ok((s, act, r, s2))
-    }
-
     /// What runs once before the first gradient iteration: AWAC's offline phase
     /// (`awac.offline_steps` iterations on demo batches). Returns the last critic loss.
     pub fn before_first_update(&mut self, rng: &mut Rng32, env_step: u64) -> Result<Option<f32>> {
@@ -266,7 +256,7 @@ impl Sac {
     /// on both critic targets.
     pub fn update(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64) -> Result<UpdateStats> {
         let batch = replay.sample(self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, rng);
-        let (s, a, mut r, s2) = self.tensors(&batch)?;
+        let BatchTensors { s, a, mut r, s2, .. } = BatchTensors::new(batch, self.task(), |o, g| self.inputs(o, g), &self.device)?;
         let gamma = self.cfg.ddpg.gamma as f64;
         let alpha = self.alpha()?;
         let awac = matches!(self.method, SacMethod::Awac { .. });
