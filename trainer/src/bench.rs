@@ -86,12 +86,14 @@ pub struct UpdateBenchArgs {
     set: Vec<String>,
 }
 
-/// A trainer with a full-ish replay (random episodes) and the shipped demos, ready to update.
-fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]) -> anyhow::Result<acssil_core::learn::trainer::Trainer> {
+/// A trainer with a full-ish replay (random episodes) and the shipped demos, ready to update,
+/// and the number of gradient iterations its config runs per episode.
+fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]) -> anyhow::Result<(acssil_core::learn::trainer::Trainer, usize)> {
     let mut cfg = acssil_core::config::Config { task, method, ..Default::default() };
     for s in set {
         cfg = crate::train::apply_set(&cfg, s)?;
     }
+    let per_episode = cfg.train.updates_per_episode.max(1);
     cfg.train.seed_episodes = 40;
     cfg.train.updates_per_episode = 0;
     let (_, demos) = crate::train::run_demos(&cfg, None)?;
@@ -99,7 +101,7 @@ fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]
     for _ in 0..40 {
         t.train_episode(&|| 0.0)?;
     }
-    Ok(t)
+    Ok((t, per_episode))
 }
 
 pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
@@ -108,15 +110,23 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
     let start = Instant::now();
     let clock = move || start.elapsed().as_secs_f64();
     for method in methods {
-        let mut t = bench_trainer(args.task, method, &args.set)?;
+        let (mut t, per_episode) = bench_trainer(args.task, method, &args.set)?;
         let mut rng = stream(7, Stream::Replay);
-        for _ in 0..20 {
-            t.learner.update(&t.replay, &mut rng, 0, &clock)?;
+        // The per-episode work (AMP's discriminator steps) runs as often as in training, so
+        // that its cost is spread over the iterations it precedes.
+        let mut iteration = |t: &mut acssil_core::learn::trainer::Trainer, i: usize| -> anyhow::Result<f64> {
+            if i % per_episode == 0 {
+                t.learner.before_updates(&t.replay, &mut rng, 0)?;
+            }
+            Ok(t.learner.update(&t.replay, &mut rng, 0, &clock)?.knn_seconds)
+        };
+        for i in 0..20 {
+            iteration(&mut t, i)?;
         }
         let t0 = Instant::now();
         let mut knn = 0.0;
-        for _ in 0..args.iterations {
-            knn += t.learner.update(&t.replay, &mut rng, 0, &clock)?.knn_seconds;
+        for i in 0..args.iterations {
+            knn += iteration(&mut t, i)?;
         }
         let ms = t0.elapsed().as_secs_f64() * 1e3 / args.iterations as f64;
         let threads = candle_core::utils::get_num_threads();
@@ -127,12 +137,14 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
         });
         if args.json {
             println!("{line}")
-        } else {
+        } else if knn > 0.0 {
             println!("{method}: {ms:.2} ms per update ({threads} threads, k-NN by {:?})", t.learner.cfg().ssil.knn)
+        } else {
+            println!("{method}: {ms:.2} ms per update ({threads} threads)")
         }
     }
     // k-NN per batch of 128 queries: kiddo against brute force, same keys, same queries.
-    let t = bench_trainer(args.task, Method::AcSsil, &[])?;
+    let (t, _) = bench_trainer(args.task, Method::AcSsil, &[])?;
     let matcher = t.learner.as_ddpg().and_then(|l| l.matcher()).expect("SSIL builds a matcher");
     let mut rng = stream(8, Stream::Replay);
     let batch = t.replay.sample(128, 0.8, &mut rng);

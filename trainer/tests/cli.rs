@@ -74,6 +74,22 @@ fn bench_env_prints_one_json_line_per_policy() {
     }
 }
 
+#[test]
+fn bench_update_times_a_method_of_each_backbone() {
+    for method in ["ddpgbc", "amp"] {
+        let o = acssil(&["bench", "update", "--method", method, "--iterations", "3", "--json"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let lines: Vec<serde_json::Value> = String::from_utf8(o.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let updates: Vec<_> = lines.iter().filter(|l| l["bench"] == "update").collect();
+        assert_eq!(updates.len(), 1, "{lines:?}");
+        assert_eq!(updates[0]["method"], method);
+        assert!(updates[0]["ms_per_update"].as_f64().unwrap() > 0.0);
+        // Neither searches for neighbours.
+        assert_eq!(updates[0]["knn_ms_per_update"].as_f64().unwrap(), 0.0);
+        assert_eq!(lines.iter().filter(|l| l["bench"] == "knn").count(), 2);
+    }
+}
+
 /// The fixture the browser test replays (web/tests/browser.rs) is what `acssil eval --trace`
 /// writes for the shipped NeedlePick policy today, byte for byte.
 #[test]
