@@ -2,8 +2,10 @@
 `acssil bench update`. Not part of the tests; run through bench/compare.sh.
 
 One iteration per variant, as `dex/agents/*.py` (0307c64) does it, batch 128, 4-layer
-256-wide MLPs, on random tensors (so no sampling or normalising is timed here, which
-`acssil bench update` does time: the ratios are conservative):
+256-wide MLPs. Every batch comes as the DEX code's `get_samples` makes it, since `acssil
+bench update` times its own sampling too: HER (`future`, k = 4; `her_seq` for DEX's demo
+batch) from float64 numpy episode buffers (2,000 random episodes of 50 steps for the replay,
+100 for the demos), the sparse reward recomputed, clip, normalise, to float32 tensors.
   ddpg    critic MSE to clamp(r + γQ'(s', π'(s')), -100, 0); actor -mean Q + mean π²; Polyak.
   ddpgbc  ddpg on a replay batch, then a critic and an actor step on a demo batch whose actor
           loss adds 5·D(π(s), a_E) under the Q-filter (target critic); Polyak.
@@ -20,6 +22,7 @@ import math
 import sys
 import time
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -45,8 +48,53 @@ def polyak(net, tgt):
             tp.mul_(0.995).add_(0.005 * p)
 
 
+class Buffer:
+    """HerReplayBuffer + HERSampler(Seq) + BaseAgent.get_samples, on random episodes."""
+
+    T = 50
+
+    def __init__(self, episodes, rng):
+        self.obs = rng.standard_normal((episodes, self.T + 1, O))
+        self.ag = rng.standard_normal((episodes, self.T + 1, G)) * 0.01
+        self.g = rng.standard_normal((episodes, self.T, G)) * 0.01
+        self.actions = rng.uniform(-1, 1, (episodes, self.T, A))
+        self.mean = [np.zeros(O), np.zeros(G)]
+        self.std = [np.ones(O), np.ones(G)]
+
+    def sample(self, seq=False):
+        T = self.T
+        ep = np.random.randint(0, self.obs.shape[0], B)
+        t = np.random.randint(T - 1 if seq else T, size=B)
+        obs, obs_next, ag_next = self.obs[ep, t].copy(), self.obs[ep, t + 1].copy(), self.ag[ep, t + 1].copy()
+        g, act = self.g[ep, t].copy(), self.actions[ep, t].copy()
+        her = np.where(np.random.uniform(size=B) < 0.8)
+        future_t = (t + 1 + (np.random.uniform(size=B) * (T - t)).astype(int))[her]
+        g[her] = self.ag[ep[her], future_t]
+        # SurRoL's compute_reward: success (distance below the threshold) - 1.
+        r = ((np.linalg.norm(ag_next - g, axis=-1) < 0.005).astype(np.float32) - 1.0)[:, None]
+
+        def inputs(o):
+            o, gg = np.clip(o, -200, 200), np.clip(g, -200, 200)
+            on = np.clip((o - self.mean[0]) / self.std[0], -5, 5)
+            gn = np.clip((gg - self.mean[1]) / self.std[1], -5, 5)
+            return torch.tensor(np.concatenate([on, gn], axis=1), dtype=torch.float32)
+
+        out = [inputs(obs), torch.tensor(act, dtype=torch.float32), torch.tensor(r, dtype=torch.float32), inputs(obs_next)]
+        if seq:
+            out.append(torch.tensor(self.actions[ep, t + 1].copy(), dtype=torch.float32))
+        return out
+
+
+np.random.seed(0)
+REPLAY, DEMOS = Buffer(2000, np.random.default_rng(1)), Buffer(100, np.random.default_rng(2))
+
+
 def transitions():
-    return torch.randn(B, S), torch.rand(B, A) * 2 - 1, -torch.randint(0, 2, (B, 1)).float(), torch.randn(B, S)
+    return REPLAY.sample()
+
+
+def demo_transitions(seq=False):
+    return DEMOS.sample(seq)
 
 
 def dist(a1, a2):
@@ -116,7 +164,7 @@ def ddpg_iteration(agent):
 
 def bc_iteration(agent, q_filter):
     replay_steps(agent)
-    s, a, r, s2 = transitions()
+    s, a, r, s2 = demo_transitions()
     agent.critic_step(s, a, r, s2)
     agent.actor_step(s, label=a, q_filter=q_filter)
     agent.targets()
@@ -124,7 +172,7 @@ def bc_iteration(agent, q_filter):
 
 def dex_iteration(agent):
     s, a, r, s2 = transitions()
-    ds, da, ds2, da2 = torch.randn(B, S), torch.rand(B, A) * 2 - 1, torch.randn(B, S), torch.rand(B, A) * 2 - 1
+    ds, da, _, ds2, da2 = demo_transitions(seq=True)
     agent.critic_step(s, a, r, s2, penalty=knn_actions(s2, ds2, da2), low=-500.0)
     with torch.no_grad():
         label = knn_actions(s, ds, da)
@@ -196,7 +244,7 @@ class Sac:
             self.opt_a.step()
 
     def disc_step(self):
-        expert, policy = torch.randn(B, S), torch.randn(B, S)
+        expert, policy = demo_transitions()[0], transitions()[0]
         gan = (self.disc(expert) - 1).pow(2).mean() + (self.disc(policy) + 1).pow(2).mean()
         alpha = torch.rand(B, 1).expand_as(expert)
         mix = (alpha * expert + (1 - alpha) * policy).requires_grad_(True)
