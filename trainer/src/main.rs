@@ -39,6 +39,7 @@ fn main() -> ExitCode {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
     keep_freed_memory();
+    die_quietly_on_closed_pipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(args) => train::run(args),
@@ -70,8 +71,17 @@ fn keep_freed_memory() {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file and a rename, so a crash never leaves a
-/// half-written file under the real name.
+/// Rust ignores SIGPIPE, so `acssil bench env | head -1` made `println!` panic once head had
+/// gone; restoring the default ends the process quietly instead, as cat or grep end. Files are
+/// written atomically (`write_atomically`), so nothing is left half-written.
+fn die_quietly_on_closed_pipe() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: resets one signal's disposition to the default, before any other thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// `--method`'s parser: the names of `Method::ALL`, which clap lists in `--help` and in its
 /// refusal of any other name.
 pub fn method_parser() -> impl clap::builder::TypedValueParser<Value = acssil_core::config::Method> {
@@ -81,6 +91,8 @@ pub fn method_parser() -> impl clap::builder::TypedValueParser<Value = acssil_co
         .map(|name| name.parse::<Method>().expect("a name of Method::ALL"))
 }
 
+/// Writes `bytes` to `path` through a temporary file and a rename, so a crash never leaves a
+/// half-written file under the real name.
 pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
     use anyhow::Context;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

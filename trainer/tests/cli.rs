@@ -75,6 +75,26 @@ fn bench_env_prints_one_json_line_per_policy() {
 }
 
 #[test]
+fn output_into_a_closed_pipe_ends_without_a_panic() {
+    // The reader is gone before the first line is written, as with `acssil bench env | head -0`.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_acssil"))
+        .args(["bench", "env", "--task", "needle-pick", "--episodes", "2", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        use std::os::unix::process::ExitStatusExt;
+        assert_eq!(o.status.signal(), Some(13), "ended by SIGPIPE, not {:?}", o.status);
+    }
+}
+
+#[test]
 fn bench_update_times_a_method_of_each_backbone() {
     for method in ["ddpgbc", "amp"] {
         let o = acssil(&["bench", "update", "--method", method, "--iterations", "3", "--json"]);
