@@ -220,6 +220,10 @@ pub enum DemoReplay {
     /// Strictly state-only: only the agent's own episodes are replayed; no action of a demo
     /// reaches the learner.
     None,
+    /// State-only end to end: the demo episodes are replayed with actions inferred from their
+    /// states by an inverse-dynamics model trained on the agent's own transitions (`[idm]`).
+    /// The demo file is opened through the state-only type; its actions, if any, are never read.
+    Inferred,
 }
 
 impl DemoReplay {
@@ -227,6 +231,7 @@ impl DemoReplay {
         match self {
             DemoReplay::Recorded => "recorded",
             DemoReplay::None => "none",
+            DemoReplay::Inferred => "inferred",
         }
     }
 }
@@ -330,6 +335,41 @@ impl Default for AmpConfig {
     }
 }
 
+/// The inverse-dynamics model f(o_t, o_t+1) -> a_t of `replay.demos = "inferred"`
+/// (`learn::idm`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IdmConfig {
+    /// Width of each hidden layer.
+    pub hidden: usize,
+    /// Hidden layers (ReLU); the output layer is tanh'd into the action box.
+    pub hidden_layers: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Agent transitions per minibatch.
+    pub batch_size: usize,
+    /// Regression steps on the seed phase's random episodes, before the first labels.
+    pub pretrain_updates: usize,
+    /// Regression steps after each training episode.
+    pub updates_per_episode: usize,
+    /// The demo episodes still in the buffer are re-labelled every this many episodes.
+    pub relabel_every_episodes: u64,
+}
+
+impl Default for IdmConfig {
+    fn default() -> Self {
+        IdmConfig {
+            hidden: 256,
+            hidden_layers: 2,
+            lr: 1e-3,
+            batch_size: 256,
+            pretrain_updates: 1000,
+            updates_per_episode: 10,
+            relabel_every_episodes: 10,
+        }
+    }
+}
+
 /// Replay and hindsight relabelling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -401,6 +441,7 @@ pub struct Config {
     pub awac: AwacConfig,
     pub amp: AmpConfig,
     pub replay: ReplayConfig,
+    pub idm: IdmConfig,
     pub train: TrainConfig,
 }
 
@@ -417,6 +458,7 @@ impl Default for Config {
             awac: AwacConfig::default(),
             amp: AmpConfig::default(),
             replay: ReplayConfig::default(),
+            idm: IdmConfig::default(),
             train: TrainConfig::default(),
         }
     }

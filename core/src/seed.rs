@@ -26,6 +26,9 @@ pub enum Stream {
     Eval,
     /// HER samples that feed the normalisers.
     Norm,
+    /// The inverse-dynamics model of `replay.demos = "inferred"`: its initial weights, then
+    /// its minibatches.
+    Idm,
 }
 
 impl Stream {
@@ -39,6 +42,7 @@ impl Stream {
             Stream::Init => 0x696e_6974,
             Stream::Eval => 0x6576_616c,
             Stream::Norm => 0x6e6f_726d,
+            Stream::Idm => 0x6964_6d,
         }
     }
 }

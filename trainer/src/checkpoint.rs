@@ -7,6 +7,7 @@ use std::path::Path;
 use acssil_core::config::Config;
 use acssil_core::demos::LearnerDemos;
 use acssil_core::io::write_f32_tensors;
+use acssil_core::learn::idm::IdmState;
 use acssil_core::learn::trainer::{Streams, Trainer};
 use acssil_core::learn::norm::Normalizer;
 use anyhow::Context;
@@ -34,13 +35,19 @@ struct State {
     replay_stored: u64,
     #[serde(default)]
     replay_pinned: usize,
+    /// Which slots hold demo episodes.
+    #[serde(default)]
+    replay_demo_slots: Vec<bool>,
+    /// The inverse-dynamics model's normalisers, stream and step count (`inferred` runs).
+    #[serde(default)]
+    idm: Option<IdmState>,
     metrics_rows: usize,
 }
 
 pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()> {
     let a = &t.learner;
     let mut named: Vec<(String, Vec<f32>)> = vec![];
-    for (name, var) in a.params() {
+    for (name, var) in t.params() {
         named.push((name, var.as_tensor().flatten_all()?.to_vec1::<f32>()?));
     }
     let r = &t.replay;
@@ -59,6 +66,8 @@ pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()>
         replay_size: r.size,
         replay_stored: r.stored,
         replay_pinned: r.pinned,
+        replay_demo_slots: r.demo.clone(),
+        idm: t.idm.as_ref().map(|m| m.state()),
         metrics_rows,
     };
     let tensors: Vec<(&str, Vec<usize>, &[f32])> =
@@ -75,7 +84,7 @@ pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()>
 /// Overwrites every named parameter of the learner from the checkpoint, refusing a tensor
 /// that is missing or of another size than the learner's (a checkpoint of another shape).
 fn restore_params(st: &SafeTensors<'_>, t: &Trainer) -> anyhow::Result<()> {
-    for (name, var) in t.learner.params() {
+    for (name, var) in t.params() {
         let values = read(st, &name)?;
         if values.len() != var.elem_count() {
             anyhow::bail!(
@@ -128,6 +137,12 @@ pub fn load(
     t.replay.size = state.replay_size;
     t.replay.stored = state.replay_stored;
     t.replay.pinned = state.replay_pinned;
+    t.replay.demo = state.replay_demo_slots;
+    match (&mut t.idm, state.idm) {
+        (Some(idm), Some(s)) => idm.set_state(s),
+        (None, None) => {}
+        _ => anyhow::bail!("checkpoint {}: its inverse-dynamics state does not match its replay.demos", path.display()),
+    }
     t.streams = state.streams;
     t.env_steps = state.env_steps;
     t.episodes = state.episodes;

@@ -4,6 +4,7 @@ mod bench;
 mod checkpoint;
 mod demos;
 mod eval;
+mod idm_check;
 mod train;
 
 use std::process::ExitCode;
@@ -25,6 +26,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Collect successful expert demonstrations into a safetensors file.
     Demos(demos::DemosArgs),
+    /// Compare an `inferred` run's inverse-dynamics model with a demo file's recorded actions.
+    IdmCheck(idm_check::IdmCheckArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -45,6 +48,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Demos(args) => demos::run(args),
+        Command::IdmCheck(args) => idm_check::run(args),
         Command::Bench { what } => bench::run(what),
     };
     match result {

@@ -10,6 +10,7 @@ use acssil_core::demos::{DemoSet, LearnerDemos, StateDemos};
 use acssil_core::env::Task;
 use acssil_core::learn::ddpg::UpdateStats;
 use acssil_core::learn::eval::evaluate;
+use acssil_core::learn::idm::IdmStats;
 use acssil_core::learn::trainer::{EpisodeOutcome, Trainer};
 use anyhow::{bail, Context};
 use clap::Args;
@@ -65,18 +66,45 @@ fn load_demos_with_actions(task: Task, path: Option<&Path>) -> anyhow::Result<De
     acssil_core::io::demos::load_demo_set(&bytes, task).with_context(|| format!("demos {}", path.display()))
 }
 
-/// What a run reads of the demo file, in one read: the set with its actions where
-/// `replay.demos = "recorded"` stores them, and the method's view (`LearnerDemos::for_method`).
-/// A state-only method under `none` opens the file through the state-only type alone.
-pub fn run_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<(Option<DemoSet>, LearnerDemos)> {
-    let recorded = cfg.replay.demos == DemoReplay::Recorded;
-    match cfg.method.guidance() {
-        Guidance::None if !recorded => Ok((None, LearnerDemos::None)),
-        Guidance::StateOnly if !recorded => Ok((None, LearnerDemos::States(load_demos(cfg.task, path)?))),
-        _ => {
+/// What `replay.demos` stores in the replay buffer before training.
+pub enum ReplayDemos {
+    None,
+    /// The demo episodes with their recorded actions.
+    Recorded(DemoSet),
+    /// The demo episodes from the state-only view, labelled by the inverse-dynamics model.
+    Inferred(StateDemos),
+}
+
+/// What a run reads of the demo file, in one read: what `replay.demos` stores, and the
+/// method's view (`LearnerDemos::for_method`). Under `none` and `inferred` a method that
+/// reads no action opens the file through the state-only type alone; `inferred` refuses a
+/// method that reads recorded actions.
+pub fn run_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<(ReplayDemos, LearnerDemos)> {
+    let guidance = cfg.method.guidance();
+    match cfg.replay.demos {
+        DemoReplay::Inferred if guidance == Guidance::Actions => bail!(
+            "replay.demos = \"inferred\" is for methods that read no demo action ({}); {} reads the recorded actions: \
+             use replay.demos = \"recorded\"",
+            Method::ALL.iter().filter(|m| m.guidance() != Guidance::Actions).map(|m| m.name()).collect::<Vec<_>>().join(", "),
+            cfg.method
+        ),
+        DemoReplay::Inferred => {
+            let states = load_demos(cfg.task, path)?;
+            let view = if guidance == Guidance::None { LearnerDemos::None } else { LearnerDemos::States(states.clone()) };
+            Ok((ReplayDemos::Inferred(states), view))
+        }
+        DemoReplay::None => Ok((
+            ReplayDemos::None,
+            match guidance {
+                Guidance::None => LearnerDemos::None,
+                Guidance::StateOnly => LearnerDemos::States(load_demos(cfg.task, path)?),
+                Guidance::Actions => LearnerDemos::for_method(cfg.method, load_demos_with_actions(cfg.task, path)?)?,
+            },
+        )),
+        DemoReplay::Recorded => {
             let set = load_demos_with_actions(cfg.task, path)?;
             let view = LearnerDemos::for_method(cfg.method, set.clone())?;
-            Ok((recorded.then_some(set), view))
+            Ok((ReplayDemos::Recorded(set), view))
         }
     }
 }
@@ -160,6 +188,10 @@ fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
 
 const HEADER: &str = "step,episode,kind,train/success_rate,eval/success_rate,eval/return,train/critic_loss,train/actor_loss,train/q_mean,train/ssil_distance,perf/knn_ms,perf/env_steps_per_s,perf/update_steps_per_s";
 
+/// `replay.demos = "inferred"` runs: the inverse-dynamics model per logging window, beside
+/// metrics.csv (whose columns stay those of every other run).
+const IDM_HEADER: &str = "step,episode,idm/loss,idm/jaw_sign_agreement,idm/relabel_change";
+
 /// Sums over one logging window of episodes.
 #[derive(Default)]
 struct Window {
@@ -170,11 +202,24 @@ struct Window {
     updates: u64,
     rollout_s: f64,
     update_s: f64,
+    idm_episodes: u64,
+    idm: IdmStats,
+    relabels: u64,
+    relabel_change: f32,
 }
 
 impl Window {
     fn add(&mut self, o: &EpisodeOutcome) {
         self.episodes += 1;
+        if let Some(s) = o.idm {
+            self.idm_episodes += 1;
+            self.idm.loss += s.loss;
+            self.idm.jaw_sign_agreement += s.jaw_sign_agreement;
+        }
+        if let Some(c) = o.relabel_change {
+            self.relabels += 1;
+            self.relabel_change += c;
+        }
         self.successes += o.success as u64;
         self.rollout_s += o.rollout_seconds;
         self.update_s += o.update_seconds;
@@ -187,6 +232,16 @@ impl Window {
             self.stats.ssil_distance += s.ssil_distance;
             self.stats.knn_seconds += s.knn_seconds;
         }
+    }
+
+    fn idm_row(&self, step: u64, episode: u64) -> String {
+        let mean = |v: f32, n: u64| if n == 0 { String::new() } else { format!("{}", v / n as f32) };
+        format!(
+            "{step},{episode},{},{},{}",
+            mean(self.idm.loss, self.idm_episodes),
+            mean(self.idm.jaw_sign_agreement, self.idm_episodes),
+            mean(self.relabel_change, self.relabels)
+        )
     }
 
     fn row(&self, step: u64, episode: u64) -> String {
@@ -228,6 +283,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 crate::write_atomically(&dir.join("config.toml"), toml::to_string(trainer.cfg())?.as_bytes())?;
             }
             truncate_metrics(&dir.join("metrics.csv"), rows)?;
+            if trainer.idm.is_some() {
+                truncate_after_step(&dir.join("idm.csv"), trainer.env_steps)?;
+            }
             (dir.clone(), trainer, rows)
         }
         None => {
@@ -238,10 +296,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             if dir.join("checkpoint.safetensors").exists() || dir.join("metrics.csv").exists() {
                 bail!("{} already holds a run; continue it with --resume {0}, or pick another --out", dir.display());
             }
-            let (with_actions, demos) = run_demos(&cfg, args.demos.as_deref())?;
+            let (stored, demos) = run_demos(&cfg, args.demos.as_deref())?;
             let mut trainer = Trainer::new(&cfg, demos)?;
-            if let Some(set) = &with_actions {
-                trainer.store_demo_transitions(set)?;
+            match &stored {
+                ReplayDemos::None => {}
+                ReplayDemos::Recorded(set) => trainer.store_demo_transitions(set)?,
+                ReplayDemos::Inferred(states) => trainer.store_inferred_demos(states)?,
             }
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let run = serde_json::json!({
@@ -254,6 +314,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
             crate::write_atomically(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
             std::fs::write(dir.join("metrics.csv"), format!("{HEADER}\n"))?;
+            if trainer.idm.is_some() {
+                std::fs::write(dir.join("idm.csv"), format!("{IDM_HEADER}\n"))?;
+            }
             (dir, trainer, 1)
         }
     };
@@ -269,6 +332,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         dir.display()
     );
     let mut metrics = std::fs::OpenOptions::new().append(true).open(dir.join("metrics.csv"))?;
+    let mut idm_log = match trainer.idm {
+        Some(_) => Some(std::fs::OpenOptions::new().append(true).open(dir.join("idm.csv")).context("opening idm.csv")?),
+        None => None,
+    };
     let start = Instant::now();
     let clock = move || start.elapsed().as_secs_f64();
     let bar = ProgressBar::new(cfg.train.steps);
@@ -291,6 +358,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         if trainer.episodes % cfg.train.log_every_episodes == 0 {
             writeln!(metrics, "{}", window.row(step, trainer.episodes))?;
             rows += 1;
+            if let Some(log) = &mut idm_log {
+                writeln!(log, "{}", window.idm_row(step, trainer.episodes))?;
+            }
             let rate = (step - started_at) as f64 / clock().max(1e-9);
             let msg = format!(
                 "{:.0} steps/s, train success {:.2}, eval {}",
@@ -323,6 +393,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         }
         if step % cfg.train.checkpoint_every == 0 || at_end {
             metrics.flush()?;
+            if let Some(log) = &mut idm_log {
+                log.flush()?;
+            }
             checkpoint::save(&dir.join("checkpoint.safetensors"), &trainer, rows)?;
         }
     }
@@ -337,6 +410,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         dir.display()
     );
     Ok(())
+}
+
+/// Keeps the header and the rows of a step-keyed CSV up to `step` (what the checkpoint saw).
+fn truncate_after_step(path: &Path, step: u64) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let kept: Vec<&str> = text
+        .lines()
+        .enumerate()
+        .filter(|(i, line)| *i == 0 || line.split(',').next().and_then(|v| v.parse::<u64>().ok()).is_some_and(|s| s <= step))
+        .map(|(_, line)| line)
+        .collect();
+    crate::write_atomically(path, (kept.join("\n") + "\n").as_bytes())
 }
 
 /// Keeps the first `rows` lines (header included) of metrics.csv: what the checkpoint saw.

@@ -261,3 +261,84 @@ fn kept_demos_resume_exactly() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("before the buffer first replaces an episode"), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// `replay.demos = "inferred"`, from the command line: a run resumes exactly with its
+/// inverse-dynamics model (metrics.csv, idm.csv and the policy as one run straight through);
+/// the demo file's actions are never read (a file whose actions are all NaN trains the very
+/// same run as the state-only file of the same demos); an action-based method is refused;
+/// `idm-check` reports on the model against recorded actions and refuses a state-only file.
+#[test]
+fn inferred_demos_resume_exactly_and_never_read_an_action() {
+    let d = fresh_dir("inferred-demos");
+    std::fs::create_dir_all(&d).unwrap();
+    let (with, without, poisoned) = (d.join("with.safetensors"), d.join("state-only.safetensors"), d.join("nan.safetensors"));
+    for (file, flag) in [(&with, None), (&without, Some("--state-only"))] {
+        let mut args = vec!["demos", "--task", "needle-pick", "--episodes", "4", "--seed", "3", "--out", file.to_str().unwrap()];
+        args.extend(flag);
+        let o = acssil(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let bytes = std::fs::read(&with).unwrap();
+    let mut set = acssil_core::io::demos::load_demo_set(&bytes, acssil_core::env::Task::NeedlePick).unwrap();
+    set.action.as_mut().unwrap().iter_mut().for_each(|a| *a = f32::NAN);
+    std::fs::write(&poisoned, acssil_core::io::demos::to_bytes(&set).unwrap()).unwrap();
+
+    let extra = |file: &Path| -> Vec<String> {
+        ["--demos", file.to_str().unwrap(), "--set", "replay.demos=\"inferred\"", "--set", "idm.hidden=32", "--set", "idm.batch_size=16",
+         "--set", "idm.pretrain_updates=20", "--set", "idm.updates_per_episode=2", "--set", "idm.relabel_every_episodes=3"]
+            .map(String::from)
+            .to_vec()
+    };
+    let run = |dir: &Path, steps: &str, file: &Path| {
+        let args = extra(file);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = train_with(dir, steps, "ac-ssil", &args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        o
+    };
+    let a = fresh_dir("inferred-a");
+    let o = run(&a, "600", &without);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("replay.demos = inferred"));
+    let idm_rows = |dir: &Path| std::fs::read_to_string(dir.join("idm.csv")).unwrap();
+    let rows = idm_rows(&a);
+    assert_eq!(rows.lines().count(), 1 + 6, "a row per logging window: {rows}");
+    let last: Vec<f64> = rows.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    assert!(last[2] > 0.0 && (0.0..=1.0).contains(&last[3]), "loss and jaw agreement: {rows}");
+
+    let b = fresh_dir("inferred-nan");
+    run(&b, "600", &poisoned);
+    assert_eq!(metrics_without_clock(&a), metrics_without_clock(&b), "the NaN actions reached the run");
+    assert_eq!(rows, idm_rows(&b));
+    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(b.join("policy.safetensors")).unwrap());
+
+    let c = fresh_dir("inferred-c");
+    run(&c, "400", &without);
+    let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "resumed run diverged");
+    assert_eq!(rows, idm_rows(&c), "idm.csv of the resumed run");
+    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(c.join("policy.safetensors")).unwrap());
+
+    let check = acssil(&["idm-check", "--run", a.to_str().unwrap(), "--demos", with.to_str().unwrap(), "--json"]);
+    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+    let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&check.stdout).trim()).unwrap();
+    assert_eq!((v["env_steps"].as_u64(), v["report"]["transitions"].as_u64()), (Some(600), Some(200)));
+    assert_eq!(v["report"]["mae"].as_array().unwrap().len(), 5);
+    assert!(v["report"]["jaw_changes"].as_u64().unwrap() > 0, "the expert opens and closes its jaw");
+
+    let refused = |args: &[&str], needle: &str| {
+        let o = acssil(args);
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    };
+    refused(&["idm-check", "--run", a.to_str().unwrap(), "--demos", without.to_str().unwrap()], "is state-only");
+    let recorded = fresh_dir("inferred-recorded");
+    assert!(train(&recorded, "200", "base-ac").status.success());
+    refused(&["idm-check", "--run", recorded.to_str().unwrap(), "--demos", with.to_str().unwrap()], "needs an \"inferred\" run");
+    let e = fresh_dir("inferred-dex");
+    refused(
+        &["train", "--method", "dex", "--set", "replay.demos=\"inferred\"", "--out", e.to_str().unwrap()],
+        "dex reads the recorded actions: use replay.demos = \"recorded\"",
+    );
+}

@@ -4,6 +4,7 @@
 pub mod ddpg;
 pub mod error;
 pub mod eval;
+pub mod idm;
 pub mod knn;
 pub mod labels;
 pub mod learner;

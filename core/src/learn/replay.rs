@@ -89,6 +89,10 @@ pub struct Replay {
     /// The first `pinned` episodes are never replaced (`replay.keep_demos`); 0 is DEX's rule.
     #[serde(default)]
     pub pinned: usize,
+    /// Per slot: it holds a demo episode (stored with `store_demo`, until an agent episode
+    /// replaces it). The inverse-dynamics model learns from the other slots only.
+    #[serde(default)]
+    pub demo: Vec<bool>,
     pub obs: Vec<f32>,
     pub ag: Vec<f32>,
     pub g: Vec<f32>,
@@ -99,17 +103,30 @@ impl Replay {
     /// `capacity_transitions` / 50 episodes.
     pub fn new(task: Task, capacity_transitions: usize) -> Replay {
         let capacity = (capacity_transitions / T).max(1);
-        Replay { task, capacity, size: 0, stored: 0, pinned: 0, obs: vec![], ag: vec![], g: vec![], actions: vec![] }
+        Replay { task, capacity, size: 0, stored: 0, pinned: 0, demo: vec![], obs: vec![], ag: vec![], g: vec![], actions: vec![] }
     }
 
     fn dims(&self) -> (usize, usize) {
         (self.task.obs_dim(), self.task.act_dim())
     }
 
+    /// Stores an agent episode.
     pub fn store(&mut self, ep: &Episode, rng: &mut Rng32) {
+        self.store_marked(ep, false, rng);
+    }
+
+    /// Stores a demo episode (marked in `demo`); the same slot rule as `store`.
+    pub fn store_demo(&mut self, ep: &Episode, rng: &mut Rng32) {
+        self.store_marked(ep, true, rng);
+    }
+
+    fn store_marked(&mut self, ep: &Episode, is_demo: bool, rng: &mut Rng32) {
         let (o, a) = self.dims();
+        // Checkpoints from before the flags: their slots count as agent episodes.
+        self.demo.resize(self.size, false);
         let slot = if self.size < self.capacity {
             self.size += 1;
+            self.demo.push(is_demo);
             self.obs.extend_from_slice(&ep.obs);
             self.ag.extend_from_slice(&ep.ag);
             self.g.extend_from_slice(&ep.g);
@@ -119,12 +136,35 @@ impl Replay {
             Some(self.pinned + rng.below((self.capacity - self.pinned) as u32) as usize)
         };
         if let Some(i) = slot {
+            self.demo[i] = is_demo;
             self.obs[i * (T + 1) * o..(i + 1) * (T + 1) * o].copy_from_slice(&ep.obs);
             self.ag[i * (T + 1) * 3..(i + 1) * (T + 1) * 3].copy_from_slice(&ep.ag);
             self.g[i * T * 3..(i + 1) * T * 3].copy_from_slice(&ep.g);
             self.actions[i * T * a..(i + 1) * T * a].copy_from_slice(&ep.actions);
         }
         self.stored += 1;
+    }
+
+    /// Whether slot `e` holds a demo episode.
+    pub fn is_demo(&self, e: usize) -> bool {
+        self.demo.get(e).copied().unwrap_or(false)
+    }
+
+    /// The slots that hold the agent's own episodes.
+    pub fn agent_slots(&self) -> Vec<usize> {
+        (0..self.size).filter(|&e| !self.is_demo(e)).collect()
+    }
+
+    /// Observations [T+1, O] of slot `e`.
+    pub fn episode_obs(&self, e: usize) -> &[f32] {
+        let o = self.task.obs_dim();
+        &self.obs[e * (T + 1) * o..(e + 1) * (T + 1) * o]
+    }
+
+    /// Overwrites the actions [T, A] of slot `e` (the inferred labels of a demo episode).
+    pub fn set_episode_actions(&mut self, e: usize, actions: &[f32]) {
+        let a = self.task.act_dim();
+        self.actions[e * T * a..(e + 1) * T * a].copy_from_slice(actions);
     }
 
     /// Keeps the first `n` episodes from ever being replaced. Refused when they would leave

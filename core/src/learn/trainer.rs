@@ -3,12 +3,13 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Config;
-use crate::demos::{DemoSet, LearnerDemos};
+use crate::config::{Config, DemoReplay};
+use crate::demos::{DemoSet, LearnerDemos, StateDemos};
 use crate::env::{Env, MAX_STEPS};
 use crate::learn::ddpg::UpdateStats;
 use crate::learn::learner::Learner;
 use crate::learn::error::{LearnError, Result};
+use crate::learn::idm::{IdmStats, InverseDynamics};
 use crate::learn::replay::{Episode, Replay};
 use crate::seed::{stream, Rng32, Stream};
 
@@ -45,6 +46,10 @@ pub struct EpisodeOutcome {
     /// Seconds spent rolling out and updating (by the caller's clock).
     pub rollout_seconds: f64,
     pub update_seconds: f64,
+    /// `replay.demos = "inferred"`: the mean of this episode's regression steps.
+    pub idm: Option<IdmStats>,
+    /// Mean absolute change of the demo labels where this episode re-labelled them.
+    pub relabel_change: Option<f32>,
 }
 
 /// The training loop's state: everything a checkpoint must hold.
@@ -54,6 +59,8 @@ pub struct Trainer {
     pub streams: Streams,
     pub env_steps: u64,
     pub episodes: u64,
+    /// The inverse-dynamics model labelling the demo episodes (`replay.demos = "inferred"`).
+    pub idm: Option<InverseDynamics>,
     env: Env,
 }
 
@@ -65,6 +72,10 @@ impl Trainer {
             streams: Streams::new(cfg.seed),
             env_steps: 0,
             episodes: 0,
+            idm: match cfg.replay.demos {
+                DemoReplay::Inferred => Some(InverseDynamics::new(cfg.task, &cfg.idm, cfg.seed)?),
+                _ => None,
+            },
             env: Env::new(cfg.task),
         })
     }
@@ -73,26 +84,59 @@ impl Trainer {
         self.learner.cfg()
     }
 
+    /// Every named tensor a checkpoint holds: the learner's, and the inverse-dynamics model's.
+    pub fn params(&self) -> Vec<(String, candle_core::Var)> {
+        let mut named = self.learner.params();
+        if let Some(idm) = &self.idm {
+            named.extend(idm.params());
+        }
+        named
+    }
+
     /// `replay.demos = "recorded"`: stores every demo episode, actions included, in
-    /// the replay buffer before training, as DEX's `init_buffer` does. A method without SSIL
-    /// has not seen the demo states yet, so they enter its normalisers here, once.
+    /// the replay buffer before training, as DEX's `init_buffer` does.
     pub fn store_demo_transitions(&mut self, set: &DemoSet) -> Result<()> {
-        if set.task != self.cfg().task {
-            return Err(LearnError::DemoTask { expected: self.cfg().task, found: set.task });
+        if self.cfg().replay.demos != DemoReplay::Recorded {
+            return Err(LearnError::Config(format!("recorded demo actions are stored only under replay.demos = \"recorded\", not \"{}\"", self.cfg().replay.demos)));
         }
         let actions = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
         let a = set.task.act_dim();
-        let mut norm_rng = stream(self.cfg().seed, Stream::Demos);
-        for e in 0..set.episodes {
+        let episodes = (0..set.episodes).map(|e| {
             let mut ep = Episode::from_demo_arrays(set.task, &set.observation, &set.achieved_goal, &set.desired_goal, e);
             ep.actions = actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a].to_vec();
-            self.replay.store(&ep, &mut self.streams.replay);
-            if !self.cfg().method.uses_demos() {
-                self.learner.update_normalizers(&ep, &mut norm_rng);
-            }
-        }
+            ep
+        });
+        self.store_demo_episodes(set.task, episodes.collect())?;
         if self.cfg().replay.keep_demos {
             self.replay.pin(set.episodes).map_err(LearnError::Config)?;
+        }
+        Ok(())
+    }
+
+    /// `replay.demos = "inferred"`: stores every demo episode from the state-only view, its
+    /// actions zero until the inverse-dynamics model's first labels, which are written before
+    /// the first gradient iteration.
+    pub fn store_inferred_demos(&mut self, demos: &StateDemos) -> Result<()> {
+        if self.idm.is_none() {
+            return Err(LearnError::Config(format!("inferred demo actions need replay.demos = \"inferred\", not \"{}\"", self.cfg().replay.demos)));
+        }
+        let zeros = vec![0.0; MAX_STEPS * demos.task.act_dim()];
+        let episodes = (0..demos.episodes).map(|e| Episode { actions: zeros.clone(), ..Episode::demo_states(demos, e) });
+        self.store_demo_episodes(demos.task, episodes.collect())
+    }
+
+    /// Stores demo episodes before training. A method without demo guidance has not seen
+    /// the demo states yet, so they enter its normalisers here, once.
+    fn store_demo_episodes(&mut self, task: crate::env::Task, episodes: Vec<Episode>) -> Result<()> {
+        if task != self.cfg().task {
+            return Err(LearnError::DemoTask { expected: self.cfg().task, found: task });
+        }
+        let mut norm_rng = stream(self.cfg().seed, Stream::Demos);
+        for ep in &episodes {
+            self.replay.store_demo(ep, &mut self.streams.replay);
+            if !self.cfg().method.uses_demos() {
+                self.learner.update_normalizers(ep, &mut norm_rng);
+            }
         }
         self.learner.rekey();
         Ok(())
@@ -153,6 +197,9 @@ impl Trainer {
         ep.obs.extend_from_slice(&obs.observation);
         ep.ag.extend_from_slice(&obs.achieved_goal);
         self.replay.store(&ep, &mut self.streams.replay);
+        if let Some(idm) = &mut self.idm {
+            idm.observe(&ep);
+        }
         self.learner.update_normalizers(&ep, &mut self.streams.norm);
         self.learner.rekey();
         self.env_steps += MAX_STEPS as u64;
@@ -163,6 +210,7 @@ impl Trainer {
             self.learner.before_first_update(&mut self.streams.replay, self.env_steps)?;
         }
         if !seed_phase {
+            self.infer_demo_actions(first_update, &mut out)?;
             self.learner.before_updates(&self.replay, &mut self.streams.replay, self.env_steps)?;
             let n = self.cfg().train.updates_per_episode;
             let mut sum = UpdateStats::default();
@@ -179,6 +227,33 @@ impl Trainer {
         }
         out.update_seconds = now() - t1;
         Ok(out)
+    }
+
+    /// `replay.demos = "inferred"`: the model's regression steps on the agent's transitions
+    /// (at the first update, its pre-training on the seed phase's episodes too), and the demo
+    /// labels re-written on schedule (and at the first update, before any gradient step).
+    fn infer_demo_actions(&mut self, first_update: bool, out: &mut EpisodeOutcome) -> Result<()> {
+        let Some(idm) = &mut self.idm else { return Ok(()) };
+        let cfg = &self.learner.cfg().idm;
+        let steps = cfg.updates_per_episode + if first_update { cfg.pretrain_updates } else { 0 };
+        let relabel = first_update || self.episodes % cfg.relabel_every_episodes == 0;
+        let mut sum = IdmStats::default();
+        let mut done = 0;
+        for _ in 0..steps {
+            if let Some(s) = idm.train_step(&self.replay, self.env_steps)? {
+                sum.loss += s.loss;
+                sum.jaw_sign_agreement += s.jaw_sign_agreement;
+                done += 1;
+            }
+        }
+        if done > 0 {
+            out.idm = Some(IdmStats { loss: sum.loss / done as f32, jaw_sign_agreement: sum.jaw_sign_agreement / done as f32 });
+        }
+        if relabel {
+            let (labelled, change) = idm.label_demos(&mut self.replay)?;
+            out.relabel_change = (labelled > 0).then_some(change);
+        }
+        Ok(())
     }
 
     pub fn done(&self) -> bool {

@@ -1,0 +1,404 @@
+//! The inverse-dynamics model of `replay.demos = "inferred"` (`../shared/spec/ac-ssil.md`,
+//! "How demos enter training"): f(o_t, o_t+1) -> a_t, trained by regression on the agent's
+//! own replayed transitions, then used to label the demo episodes, which carry states only.
+//!
+//! Inputs are [norm(o_t), norm_Δ(o_t+1 - o_t)]: the step's change gets its own normaliser,
+//! because a 50-step episode's per-step motion is a small fraction of the spread of positions
+//! and would otherwise reach the network as a near-constant. The output is tanh'd into the
+//! action box. A jaw's effect is its sign alone (it closes below 0, `env::gripper`), so the
+//! jaw targets are sign(a) in {-1, 1} (with 0 opening, as the scene reads it): its magnitude
+//! cannot be recovered from states, and regressing it would pull labels towards 0, where the
+//! sign is least certain.
+
+use candle_core::{Device, Tensor, Var};
+use serde::{Deserialize, Serialize};
+
+use crate::config::IdmConfig;
+use crate::demos::DemoSet;
+use crate::env::{Task, MAX_STEPS};
+use crate::learn::error::{finite, LearnError, Result};
+use crate::learn::mlp::{add_named, Adam, Mlp};
+use crate::learn::norm::{normalize_into, Normalizer};
+use crate::learn::replay::{Episode, Replay};
+use crate::seed::{stream, Rng32, Stream};
+
+const T: usize = MAX_STEPS;
+
+/// Index of each arm's jaw in the action (5 values per arm: dx, dy, dz, dθ, jaw).
+pub fn jaw_dims(task: Task) -> Vec<usize> {
+    (0..task.arms()).map(|arm| 5 * arm + 4).collect()
+}
+
+/// What one regression step measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct IdmStats {
+    /// Mean squared error of tanh(f) against the targets over the batch.
+    pub loss: f32,
+    /// Fraction of the batch's jaw outputs with the target's sign.
+    pub jaw_sign_agreement: f32,
+}
+
+/// What a checkpoint holds besides the named tensors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IdmState {
+    pub obs_norm: Normalizer,
+    pub delta_norm: Normalizer,
+    pub rng: Rng32,
+    pub opt_steps: u64,
+}
+
+pub struct InverseDynamics {
+    task: Task,
+    cfg: IdmConfig,
+    device: Device,
+    pub net: Mlp,
+    pub opt: Adam,
+    pub obs_norm: Normalizer,
+    pub delta_norm: Normalizer,
+    /// Its own stream: initial weights, then minibatches.
+    pub rng: Rng32,
+}
+
+impl InverseDynamics {
+    pub fn new(task: Task, cfg: &IdmConfig, seed: u64) -> Result<InverseDynamics> {
+        if cfg.hidden == 0 || cfg.batch_size == 0 || cfg.relabel_every_episodes == 0 {
+            return Err(LearnError::Config("idm.hidden, idm.batch_size and idm.relabel_every_episodes must be at least 1".into()));
+        }
+        let (o, a) = (task.obs_dim(), task.act_dim());
+        let mut sizes = vec![2 * o];
+        sizes.extend(std::iter::repeat_n(cfg.hidden, cfg.hidden_layers));
+        sizes.push(a);
+        let device = Device::Cpu;
+        let mut rng = stream(seed, Stream::Idm);
+        let net = Mlp::new(&sizes, &mut rng, &device)?;
+        Ok(InverseDynamics {
+            task,
+            cfg: cfg.clone(),
+            opt: Adam::new(net.vars(), cfg.lr)?,
+            net,
+            obs_norm: Normalizer::new(o),
+            delta_norm: Normalizer::new(o),
+            rng,
+            device,
+        })
+    }
+
+    /// Adds an agent episode's 51 observations and 50 step changes to the normalisers.
+    pub fn observe(&mut self, ep: &Episode) {
+        let o = self.task.obs_dim();
+        self.obs_norm.update(&ep.obs);
+        let deltas: Vec<f32> = ep.obs.windows(2 * o).step_by(o).flat_map(|w| (0..o).map(move |i| w[o + i] - w[i])).collect();
+        self.delta_norm.update(&deltas);
+    }
+
+    /// Network rows [norm(o), norm_Δ(o' - o)] for row-aligned batches of o and o'.
+    pub fn inputs(&self, obs: &[f32], obs_next: &[f32]) -> Vec<f32> {
+        let o = self.task.obs_dim();
+        let (om, os) = self.obs_norm.stats_f32();
+        let (dm, ds) = self.delta_norm.stats_f32();
+        let mut x = Vec::with_capacity(2 * obs.len());
+        let mut delta = vec![0.0; o];
+        for (s, s2) in obs.chunks_exact(o).zip(obs_next.chunks_exact(o)) {
+            normalize_into(s, &om, &os, &mut x);
+            delta.iter_mut().zip(s.iter().zip(s2)).for_each(|(d, (a, b))| *d = b - a);
+            normalize_into(&delta, &dm, &ds, &mut x);
+        }
+        x
+    }
+
+    /// The regression targets of recorded agent actions: the jaws' signs, the rest as they are.
+    pub fn targets(&self, actions: &[f32]) -> Vec<f32> {
+        let a = self.task.act_dim();
+        let jaws = jaw_dims(self.task);
+        actions.iter().enumerate().map(|(i, &v)| if jaws.contains(&(i % a)) { jaw_sign(v) } else { v }).collect()
+    }
+
+    /// tanh(f(o, o')) for row-aligned batches, flat [N, A].
+    pub fn predict(&self, obs: &[f32], obs_next: &[f32]) -> Result<Vec<f32>> {
+        let n = obs.len() / self.task.obs_dim();
+        let x = Tensor::from_vec(self.inputs(obs, obs_next), (n, 2 * self.task.obs_dim()), &self.device)?;
+        Ok(self.net.forward(&x)?.tanh()?.flatten_all()?.to_vec1()?)
+    }
+
+    /// One regression step on a minibatch of the agent's own transitions (never a demo slot).
+    /// None while the buffer holds no agent episode.
+    pub fn train_step(&mut self, replay: &Replay, env_step: u64) -> Result<Option<IdmStats>> {
+        let slots = replay.agent_slots();
+        if slots.is_empty() {
+            return Ok(None);
+        }
+        let (o, a, n) = (self.task.obs_dim(), self.task.act_dim(), self.cfg.batch_size);
+        let (mut obs, mut next, mut actions) = (Vec::with_capacity(n * o), Vec::with_capacity(n * o), Vec::with_capacity(n * a));
+        for _ in 0..n {
+            let e = slots[self.rng.below(slots.len() as u32) as usize];
+            let t = self.rng.below(T as u32) as usize;
+            let ep = replay.episode_obs(e);
+            obs.extend_from_slice(&ep[t * o..(t + 1) * o]);
+            next.extend_from_slice(&ep[(t + 1) * o..(t + 2) * o]);
+            actions.extend_from_slice(&replay.actions[(e * T + t) * a..(e * T + t + 1) * a]);
+        }
+        let target_rows = self.targets(&actions);
+        let x = Tensor::from_vec(self.inputs(&obs, &next), (n, 2 * o), &self.device)?;
+        let target = Tensor::from_slice(&target_rows, (n, a), &self.device)?;
+        let out = self.net.forward(&x)?.tanh()?;
+        let loss = (&out - &target)?.sqr()?.mean_all()?;
+        let value = finite("inverse-dynamics loss", loss.to_scalar::<f32>()?, env_step)?;
+        self.opt.step(&loss.backward()?)?;
+        let predicted: Vec<f32> = out.flatten_all()?.to_vec1()?;
+        Ok(Some(IdmStats { loss: value, jaw_sign_agreement: jaw_agreement(self.task, &predicted, &target_rows) }))
+    }
+
+    /// Writes f's actions into every demo slot of `replay`; returns how many were labelled
+    /// and the mean absolute change of their actions.
+    pub fn label_demos(&self, replay: &mut Replay) -> Result<(usize, f32)> {
+        let o = self.task.obs_dim();
+        let slots: Vec<usize> = (0..replay.size).filter(|&e| replay.is_demo(e)).collect();
+        if slots.is_empty() {
+            return Ok((0, 0.0));
+        }
+        let (mut obs, mut next) = (Vec::with_capacity(slots.len() * T * o), Vec::with_capacity(slots.len() * T * o));
+        for &e in &slots {
+            let ep = replay.episode_obs(e);
+            obs.extend_from_slice(&ep[..T * o]);
+            next.extend_from_slice(&ep[o..]);
+        }
+        let labels = self.predict(&obs, &next)?;
+        let per_episode = T * self.task.act_dim();
+        let mut change = 0.0f64;
+        for (&e, label) in slots.iter().zip(labels.chunks_exact(per_episode)) {
+            let old = &replay.actions[e * per_episode..(e + 1) * per_episode];
+            change += old.iter().zip(label).map(|(a, b)| (a - b).abs() as f64).sum::<f64>();
+            replay.set_episode_actions(e, label);
+        }
+        Ok((slots.len(), (change / labels.len() as f64) as f32))
+    }
+
+    /// Parameters and Adam moments by name (what a checkpoint stores).
+    pub fn params(&self) -> Vec<(String, Var)> {
+        let mut named = vec![];
+        add_named(&mut named, "idm", self.net.vars());
+        add_named(&mut named, "idm_opt.m", self.opt.m.clone());
+        add_named(&mut named, "idm_opt.v", self.opt.v.clone());
+        named
+    }
+
+    pub fn state(&self) -> IdmState {
+        IdmState { obs_norm: self.obs_norm.clone(), delta_norm: self.delta_norm.clone(), rng: self.rng.clone(), opt_steps: self.opt.t }
+    }
+
+    pub fn set_state(&mut self, s: IdmState) {
+        (self.obs_norm, self.delta_norm, self.rng, self.opt.t) = (s.obs_norm, s.delta_norm, s.rng, s.opt_steps);
+    }
+}
+
+/// +1 where the jaw opens (a >= 0), -1 where it closes.
+fn jaw_sign(v: f32) -> f32 {
+    if v >= 0.0 {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
+/// Fraction of jaw entries of flat [N, A] `predicted` with the sign of `reference`'s.
+fn jaw_agreement(task: Task, predicted: &[f32], reference: &[f32]) -> f32 {
+    let a = task.act_dim();
+    let jaws = jaw_dims(task);
+    let (mut same, mut all) = (0usize, 0usize);
+    for (p, r) in predicted.chunks_exact(a).zip(reference.chunks_exact(a)) {
+        for &j in &jaws {
+            same += (jaw_sign(p[j]) == jaw_sign(r[j])) as usize;
+            all += 1;
+        }
+    }
+    same as f32 / all.max(1) as f32
+}
+
+/// How f's actions on a demo file's transitions compare with the file's recorded actions
+/// (`acssil idm-check`; training never calls this, nor reads the actions).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct IdmReport {
+    pub transitions: usize,
+    /// Per action dimension: mean absolute error against the recorded action (jaws: against
+    /// its sign, the target f learns).
+    pub mae: Vec<f32>,
+    pub rmse: Vec<f32>,
+    /// Fraction of jaw actions with the recorded sign, over all steps and over the steps
+    /// where the recorded jaw changes sign from the step before.
+    pub jaw_sign_right: f32,
+    pub jaw_sign_right_at_changes: f32,
+    pub jaw_changes: usize,
+}
+
+pub fn compare(idm: &InverseDynamics, set: &DemoSet) -> Result<IdmReport> {
+    let task = idm.task;
+    if set.task != task {
+        return Err(LearnError::DemoTask { expected: task, found: set.task });
+    }
+    let recorded = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
+    let (o, a) = (task.obs_dim(), task.act_dim());
+    let (mut obs, mut next) = (vec![], vec![]);
+    for e in 0..set.episodes {
+        let ep = &set.observation[e * (T + 1) * o..(e + 1) * (T + 1) * o];
+        obs.extend_from_slice(&ep[..T * o]);
+        next.extend_from_slice(&ep[o..]);
+    }
+    let predicted = idm.predict(&obs, &next)?;
+    let target = idm.targets(recorded);
+    let n = set.episodes * T;
+    let (mut abs, mut sq) = (vec![0.0f64; a], vec![0.0f64; a]);
+    for (p, r) in predicted.chunks_exact(a).zip(target.chunks_exact(a)) {
+        for i in 0..a {
+            let d = (p[i] - r[i]) as f64;
+            abs[i] += d.abs();
+            sq[i] += d * d;
+        }
+    }
+    let (mut at_changes, mut changes) = (0usize, 0usize);
+    for e in 0..set.episodes {
+        for t in 1..T {
+            for &j in &jaw_dims(task) {
+                let (now, before) = (recorded[(e * T + t) * a + j], recorded[(e * T + t - 1) * a + j]);
+                if jaw_sign(now) != jaw_sign(before) {
+                    changes += 1;
+                    at_changes += (jaw_sign(predicted[(e * T + t) * a + j]) == jaw_sign(now)) as usize;
+                }
+            }
+        }
+    }
+    Ok(IdmReport {
+        transitions: n,
+        mae: abs.iter().map(|s| (s / n.max(1) as f64) as f32).collect(),
+        rmse: sq.iter().map(|s| (s / n.max(1) as f64).sqrt() as f32).collect(),
+        jaw_sign_right: jaw_agreement(task, &predicted, &target),
+        jaw_sign_right_at_changes: at_changes as f32 / changes.max(1) as f32,
+        jaw_changes: changes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> IdmConfig {
+        IdmConfig { hidden: 64, batch_size: 128, ..IdmConfig::default() }
+    }
+
+    /// A toy world on NeedlePick's dimensions: the wrist (dims 0-2) moves by 0.01 a, the
+    /// rotation (dim 5) by 0.1 a_θ, the jaw state (dim 6) is 1 where a_jaw >= 0 else 0; the rest
+    /// of the observation drifts on its own. Actions uniform in the box, as the seed phase's.
+    fn toy_episode(rng: &mut Rng32) -> Episode {
+        let (o, a) = (19, 5);
+        let mut s: Vec<f32> = (0..o).map(|_| rng.uniform(-0.5, 0.5)).collect();
+        let mut ep = Episode { obs: s.clone(), g: vec![0.0; T * 3], ag: vec![0.0; (T + 1) * 3], actions: vec![] };
+        for _ in 0..T {
+            let act: Vec<f32> = (0..a).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            for i in 0..3 {
+                s[i] += 0.01 * act[i];
+            }
+            s[5] += 0.1 * act[3];
+            s[6] = if act[4] >= 0.0 { 1.0 } else { 0.0 };
+            for v in s.iter_mut().skip(7) {
+                *v += 0.001;
+            }
+            ep.obs.extend_from_slice(&s);
+            ep.actions.extend_from_slice(&act);
+        }
+        ep
+    }
+
+    #[test]
+    fn inputs_and_targets_worked_numbers() {
+        let mut idm = InverseDynamics::new(Task::NeedlePick, &small(), 1).unwrap();
+        // Mean 1, std 2 in every observation dimension; step changes mean 0, std 0.5.
+        idm.obs_norm.update(&[[-1.0f32; 19], [3.0; 19]].concat());
+        idm.delta_norm.update(&[[-0.5f32; 19], [0.5; 19]].concat());
+        let (s, s2) = ([2.0f32; 19], [2.25f32; 19]);
+        let x = idm.inputs(&s, &s2);
+        assert_eq!(x.len(), 38);
+        assert!(x[..19].iter().all(|v| (v - 0.5).abs() < 1e-6), "(2 - 1) / 2");
+        assert!(x[19..].iter().all(|v| (v - 0.5).abs() < 1e-6), "0.25 / 0.5");
+        let t = idm.targets(&[0.3, -0.2, 0.5, 0.1, -0.4, 0.3, -0.2, 0.5, 0.1, 0.0]);
+        assert_eq!(t, vec![0.3, -0.2, 0.5, 0.1, -1.0, 0.3, -0.2, 0.5, 0.1, 1.0], "jaws become signs; 0 opens");
+        assert_eq!(jaw_dims(Task::NeedleRegrasp), vec![4, 9]);
+    }
+
+    /// On the toy world f learns the actions back from the states: on an unseen episode the
+    /// motion dimensions are within 0.1 on average (a fifth of what guessing 0 misses by, 0.5)
+    /// and every jaw sign is right. Measured: 0.055, 0.037, 0.044 and 0.021.
+    #[test]
+    fn regression_recovers_toy_actions() {
+        let task = Task::NeedlePick;
+        let mut idm = InverseDynamics::new(task, &small(), 3).unwrap();
+        let mut replay = Replay::new(task, 200 * T);
+        let mut rng = Rng32::from_seed(11);
+        for _ in 0..200 {
+            let ep = toy_episode(&mut rng);
+            idm.observe(&ep);
+            replay.store(&ep, &mut rng);
+        }
+        let first = idm.train_step(&replay, 0).unwrap().unwrap();
+        let mut last = first;
+        for _ in 0..3000 {
+            last = idm.train_step(&replay, 0).unwrap().unwrap();
+        }
+        assert!(last.loss < first.loss / 10.0, "loss {} -> {}", first.loss, last.loss);
+        let test = toy_episode(&mut Rng32::from_seed(99));
+        let o = 19;
+        let got = idm.predict(&test.obs[..T * o], &test.obs[o..]).unwrap();
+        let want = idm.targets(&test.actions);
+        let maes: Vec<f32> = (0..4).map(|dim| (0..T).map(|t| (got[t * 5 + dim] - want[t * 5 + dim]).abs()).sum::<f32>() / T as f32).collect();
+        for (dim, mae) in maes.iter().enumerate() {
+            assert!(*mae < 0.1, "dim {dim}: mean error {mae}");
+        }
+        assert_eq!(jaw_agreement(task, &got, &want), 1.0);
+    }
+
+    /// Labels go into the demo slots only, and a demo slot that an agent episode replaced is
+    /// an agent slot from then on: the model never trains on its own labels.
+    #[test]
+    fn labels_fill_demo_slots_only() {
+        let task = Task::NeedlePick;
+        let mut idm = InverseDynamics::new(task, &small(), 5).unwrap();
+        let mut replay = Replay::new(task, 3 * T);
+        let mut rng = Rng32::from_seed(2);
+        let demo = Episode { actions: vec![7.0; T * 5], ..toy_episode(&mut rng) };
+        replay.store_demo(&demo, &mut rng);
+        let agent = toy_episode(&mut rng);
+        replay.store(&agent, &mut rng);
+        idm.observe(&agent);
+        assert_eq!(replay.agent_slots(), vec![1]);
+        let (labelled, change) = idm.label_demos(&mut replay).unwrap();
+        let want = idm.predict(&demo.obs[..T * 19], &demo.obs[19..]).unwrap();
+        assert_eq!(labelled, 1);
+        assert_eq!(&replay.actions[..T * 5], want.as_slice());
+        assert_eq!(&replay.actions[T * 5..], agent.actions.as_slice(), "the agent's actions are untouched");
+        let mean = want.iter().map(|v| (7.0 - v).abs()).sum::<f32>() / want.len() as f32;
+        assert!((change - mean).abs() < 1e-4);
+        // Fill the buffer, then replace until the demo slot is taken by an agent episode.
+        while replay.is_demo(0) {
+            replay.store(&toy_episode(&mut rng), &mut rng);
+        }
+        assert_eq!(replay.agent_slots(), vec![0, 1, 2]);
+        assert_eq!(idm.label_demos(&mut replay).unwrap(), (0, 0.0));
+    }
+
+    #[test]
+    fn same_seed_same_model() {
+        let build = || {
+            let mut idm = InverseDynamics::new(Task::NeedlePick, &small(), 8).unwrap();
+            let mut replay = Replay::new(Task::NeedlePick, 5 * T);
+            let mut rng = Rng32::from_seed(1);
+            for _ in 0..5 {
+                let ep = toy_episode(&mut rng);
+                idm.observe(&ep);
+                replay.store(&ep, &mut rng);
+            }
+            for _ in 0..20 {
+                idm.train_step(&replay, 0).unwrap();
+            }
+            idm.net.to_vecs().unwrap()
+        };
+        assert_eq!(build(), build());
+    }
+}
