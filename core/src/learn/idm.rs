@@ -2,10 +2,15 @@
 //! "How demos enter training"): f(o_t, o_t+1) -> a_t, trained by regression on the agent's
 //! own replayed transitions, then used to label the demo episodes, which carry states only.
 //!
-//! Inputs are [norm(o_t), norm_Δ(o_t+1 - o_t)]: the step's change gets its own normaliser,
-//! because a 50-step episode's per-step motion is a small fraction of the spread of positions
-//! and would otherwise reach the network as a near-constant. The output is tanh'd into the
-//! action box. A jaw's effect is its sign alone (it closes below 0, `env::gripper`), so the
+//! Inputs are what an action can change: the step's change norm_Δ(o_t+1 - o_t) of every
+//! observation value (with its own normaliser: a step's motion is a small fraction of the
+//! spread of positions) and each jaw's reading before and after, scaled so that fully open is
+//! 1 and closed -1. The absolute positions are left out: the arms are kinematic, so the same
+//! action moves the wrist by the same amount anywhere (measured on the shipped NeedlePick
+//! demos: Δwrist = 0.05 a to 1e-4), and with them in its input the model fitted the states the
+//! agent had visited and missed the demos' (a NeedlePick run at 10K steps: mean errors of
+//! 0.15-0.30 on the motion and 64% of jaw signs on the demo transitions, where its own
+//! batches read 99.9%). The output is tanh'd into the action box. A jaw's effect is its sign alone (it closes below 0, `env::gripper`), so the
 //! jaw targets are sign(a) in {-1, 1} (with 0 opening, as the scene reads it): its magnitude
 //! cannot be recovered from states, and regressing it would pull labels towards 0, where the
 //! sign is least certain.
@@ -15,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::IdmConfig;
 use crate::demos::DemoSet;
+use crate::env::gripper::JAW_OPEN;
 use crate::env::{Task, MAX_STEPS};
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::mlp::{add_named, Adam, Mlp};
@@ -38,10 +44,22 @@ pub struct IdmStats {
     pub jaw_sign_agreement: f32,
 }
 
+/// Where each arm's jaw reading sits in the observation (`Task::observation_layout`).
+fn jaw_readings(task: Task) -> Vec<usize> {
+    let layout = task.observation_layout();
+    (1..=task.arms())
+        .map(|arm| layout.iter().position(|name| *name == format!("psm{arm}.jaw")).expect("every arm has a jaw reading"))
+        .collect()
+}
+
+/// A jaw reading scaled to [-1, 1]: closed -1, fully open 1.
+fn scaled_jaw(reading: f32) -> f32 {
+    reading / JAW_OPEN * 2.0 - 1.0
+}
+
 /// What a checkpoint holds besides the named tensors.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct IdmState {
-    pub obs_norm: Normalizer,
     pub delta_norm: Normalizer,
     pub rng: Rng32,
     pub opt_steps: u64,
@@ -53,8 +71,8 @@ pub struct InverseDynamics {
     device: Device,
     pub net: Mlp,
     pub opt: Adam,
-    pub obs_norm: Normalizer,
     pub delta_norm: Normalizer,
+    jaws: Vec<usize>,
     /// Its own stream: initial weights, then minibatches.
     pub rng: Rng32,
 }
@@ -65,7 +83,7 @@ impl InverseDynamics {
             return Err(LearnError::Config("idm.hidden, idm.batch_size and idm.relabel_every_episodes must be at least 1".into()));
         }
         let (o, a) = (task.obs_dim(), task.act_dim());
-        let mut sizes = vec![2 * o];
+        let mut sizes = vec![o + 2 * task.arms()];
         sizes.extend(std::iter::repeat_n(cfg.hidden, cfg.hidden_layers));
         sizes.push(a);
         let device = Device::Cpu;
@@ -76,32 +94,38 @@ impl InverseDynamics {
             cfg: cfg.clone(),
             opt: Adam::new(net.vars(), cfg.lr)?,
             net,
-            obs_norm: Normalizer::new(o),
             delta_norm: Normalizer::new(o),
+            jaws: jaw_readings(task),
             rng,
             device,
         })
     }
 
-    /// Adds an agent episode's 51 observations and 50 step changes to the normalisers.
+    /// Adds an agent episode's 50 step changes to the normaliser.
     pub fn observe(&mut self, ep: &Episode) {
         let o = self.task.obs_dim();
-        self.obs_norm.update(&ep.obs);
         let deltas: Vec<f32> = ep.obs.windows(2 * o).step_by(o).flat_map(|w| (0..o).map(move |i| w[o + i] - w[i])).collect();
         self.delta_norm.update(&deltas);
     }
 
-    /// Network rows [norm(o), norm_Δ(o' - o)] for row-aligned batches of o and o'.
+    /// Network input width: the O step changes and two readings per jaw.
+    fn input_dim(&self) -> usize {
+        self.task.obs_dim() + 2 * self.jaws.len()
+    }
+
+    /// Network rows [norm_Δ(o' - o), per jaw: scaled o_jaw, scaled o'_jaw] for row-aligned
+    /// batches of o and o'.
     pub fn inputs(&self, obs: &[f32], obs_next: &[f32]) -> Vec<f32> {
         let o = self.task.obs_dim();
-        let (om, os) = self.obs_norm.stats_f32();
         let (dm, ds) = self.delta_norm.stats_f32();
-        let mut x = Vec::with_capacity(2 * obs.len());
+        let mut x = Vec::with_capacity(obs.len() / o * self.input_dim());
         let mut delta = vec![0.0; o];
         for (s, s2) in obs.chunks_exact(o).zip(obs_next.chunks_exact(o)) {
-            normalize_into(s, &om, &os, &mut x);
             delta.iter_mut().zip(s.iter().zip(s2)).for_each(|(d, (a, b))| *d = b - a);
             normalize_into(&delta, &dm, &ds, &mut x);
+            for &j in &self.jaws {
+                x.extend([scaled_jaw(s[j]), scaled_jaw(s2[j])]);
+            }
         }
         x
     }
@@ -116,7 +140,7 @@ impl InverseDynamics {
     /// tanh(f(o, o')) for row-aligned batches, flat [N, A].
     pub fn predict(&self, obs: &[f32], obs_next: &[f32]) -> Result<Vec<f32>> {
         let n = obs.len() / self.task.obs_dim();
-        let x = Tensor::from_vec(self.inputs(obs, obs_next), (n, 2 * self.task.obs_dim()), &self.device)?;
+        let x = Tensor::from_vec(self.inputs(obs, obs_next), (n, self.input_dim()), &self.device)?;
         Ok(self.net.forward(&x)?.tanh()?.flatten_all()?.to_vec1()?)
     }
 
@@ -138,7 +162,7 @@ impl InverseDynamics {
             actions.extend_from_slice(&replay.actions[(e * T + t) * a..(e * T + t + 1) * a]);
         }
         let target_rows = self.targets(&actions);
-        let x = Tensor::from_vec(self.inputs(&obs, &next), (n, 2 * o), &self.device)?;
+        let x = Tensor::from_vec(self.inputs(&obs, &next), (n, self.input_dim()), &self.device)?;
         let target = Tensor::from_slice(&target_rows, (n, a), &self.device)?;
         let out = self.net.forward(&x)?.tanh()?;
         let loss = (&out - &target)?.sqr()?.mean_all()?;
@@ -183,11 +207,11 @@ impl InverseDynamics {
     }
 
     pub fn state(&self) -> IdmState {
-        IdmState { obs_norm: self.obs_norm.clone(), delta_norm: self.delta_norm.clone(), rng: self.rng.clone(), opt_steps: self.opt.t }
+        IdmState { delta_norm: self.delta_norm.clone(), rng: self.rng.clone(), opt_steps: self.opt.t }
     }
 
     pub fn set_state(&mut self, s: IdmState) {
-        (self.obs_norm, self.delta_norm, self.rng, self.opt.t) = (s.obs_norm, s.delta_norm, s.rng, s.opt_steps);
+        (self.delta_norm, self.rng, self.opt.t) = (s.delta_norm, s.rng, s.opt_steps);
     }
 }
 
@@ -285,8 +309,8 @@ mod tests {
     }
 
     /// A toy world on NeedlePick's dimensions: the wrist (dims 0-2) moves by 0.01 a, the
-    /// rotation (dim 5) by 0.1 a_θ, the jaw state (dim 6) is 1 where a_jaw >= 0 else 0; the rest
-    /// of the observation drifts on its own. Actions uniform in the box, as the seed phase's.
+    /// rotation (dim 5) by 0.1 a_θ, the jaw (dim 6) is fully open where a_jaw >= 0 else closed;
+    /// the rest of the observation drifts on its own. Actions uniform in the box, as the seed phase's.
     fn toy_episode(rng: &mut Rng32) -> Episode {
         let (o, a) = (19, 5);
         let mut s: Vec<f32> = (0..o).map(|_| rng.uniform(-0.5, 0.5)).collect();
@@ -297,7 +321,7 @@ mod tests {
                 s[i] += 0.01 * act[i];
             }
             s[5] += 0.1 * act[3];
-            s[6] = if act[4] >= 0.0 { 1.0 } else { 0.0 };
+            s[6] = if act[4] >= 0.0 { JAW_OPEN } else { 0.0 };
             for v in s.iter_mut().skip(7) {
                 *v += 0.001;
             }
@@ -310,22 +334,24 @@ mod tests {
     #[test]
     fn inputs_and_targets_worked_numbers() {
         let mut idm = InverseDynamics::new(Task::NeedlePick, &small(), 1).unwrap();
-        // Mean 1, std 2 in every observation dimension; step changes mean 0, std 0.5.
-        idm.obs_norm.update(&[[-1.0f32; 19], [3.0; 19]].concat());
+        // Step changes: mean 0, std 0.5 in every dimension.
         idm.delta_norm.update(&[[-0.5f32; 19], [0.5; 19]].concat());
-        let (s, s2) = ([2.0f32; 19], [2.25f32; 19]);
+        let (mut s, mut s2) = ([2.0f32; 19], [2.25f32; 19]);
+        (s[6], s2[6]) = (0.0, JAW_OPEN / 2.0); // psm1.jaw: closed, then half open
         let x = idm.inputs(&s, &s2);
-        assert_eq!(x.len(), 38);
-        assert!(x[..19].iter().all(|v| (v - 0.5).abs() < 1e-6), "(2 - 1) / 2");
-        assert!(x[19..].iter().all(|v| (v - 0.5).abs() < 1e-6), "0.25 / 0.5");
+        assert_eq!(x.len(), 19 + 2);
+        assert!(x.iter().take(19).enumerate().all(|(i, v)| i == 6 || (v - 0.5).abs() < 1e-6), "0.25 / 0.5: {x:?}");
+        assert_eq!(&x[19..], &[-1.0, 0.0], "the jaw before and after, closed -1 to open 1");
+        let two_arms = InverseDynamics::new(Task::NeedleRegrasp, &small(), 1).unwrap();
+        assert_eq!(two_arms.jaws, vec![6, 13], "psm1.jaw and psm2.jaw");
         let t = idm.targets(&[0.3, -0.2, 0.5, 0.1, -0.4, 0.3, -0.2, 0.5, 0.1, 0.0]);
         assert_eq!(t, vec![0.3, -0.2, 0.5, 0.1, -1.0, 0.3, -0.2, 0.5, 0.1, 1.0], "jaws become signs; 0 opens");
         assert_eq!(jaw_dims(Task::NeedleRegrasp), vec![4, 9]);
     }
 
     /// On the toy world f learns the actions back from the states: on an unseen episode the
-    /// motion dimensions are within 0.1 on average (a fifth of what guessing 0 misses by, 0.5)
-    /// and every jaw sign is right. Measured: 0.055, 0.037, 0.044 and 0.021.
+    /// motion dimensions are within 0.03 on average (guessing 0 misses by 0.5) and every jaw
+    /// sign is right.
     #[test]
     fn regression_recovers_toy_actions() {
         let task = Task::NeedlePick;
@@ -349,7 +375,7 @@ mod tests {
         let want = idm.targets(&test.actions);
         let maes: Vec<f32> = (0..4).map(|dim| (0..T).map(|t| (got[t * 5 + dim] - want[t * 5 + dim]).abs()).sum::<f32>() / T as f32).collect();
         for (dim, mae) in maes.iter().enumerate() {
-            assert!(*mae < 0.1, "dim {dim}: mean error {mae}");
+            assert!(*mae < 0.03, "dim {dim}: mean error {mae}");
         }
         assert_eq!(jaw_agreement(task, &got, &want), 1.0);
     }
