@@ -38,7 +38,7 @@ struct State {
     /// Which slots hold demo episodes.
     #[serde(default)]
     replay_demo_slots: Vec<bool>,
-    /// The inverse-dynamics model's normalisers, stream and step count (`inferred` runs).
+    /// The inverse-dynamics model's normaliser, stream and step count (`inferred` runs).
     #[serde(default)]
     idm: Option<IdmState>,
     metrics_rows: usize,

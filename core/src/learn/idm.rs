@@ -279,9 +279,10 @@ pub fn compare(idm: &InverseDynamics, set: &DemoSet) -> Result<IdmReport> {
         }
     }
     let (mut at_changes, mut changes) = (0usize, 0usize);
+    let jaws = jaw_dims(task);
     for e in 0..set.episodes {
         for t in 1..T {
-            for &j in &jaw_dims(task) {
+            for &j in &jaws {
                 let (now, before) = (recorded[(e * T + t) * a + j], recorded[(e * T + t - 1) * a + j]);
                 if jaw_sign(now) != jaw_sign(before) {
                     changes += 1;
