@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Copies a finished run into results/ (config.toml, run.json, metrics.csv, policy.safetensors)
-# and measures it on episodes training never evaluated (seed 1000, 50 episodes): the final
-# policy into unseen-eval.json, every evaluated policy into unseen-eval-curve.csv.
+# Copies a finished run into results/ (config.toml, run.json, metrics.csv, policy.safetensors,
+# and an `inferred` run's idm.csv) and measures it on episodes training never evaluated (seed
+# 1000, 50 episodes): the final policy into unseen-eval.json, every evaluated policy into
+# unseen-eval-curve.csv; an `inferred` run's model against the shipped demos' recorded
+# actions into idm-check.txt.
 #
 # usage: scripts/collect-run.sh runs/<task>/<method>-<setting>/s<seed> [CORE]
 # ACSSIL (default target/release/acssil) names the binary.
@@ -15,6 +17,10 @@ task=$(python3 -c 'import sys, tomllib; print(tomllib.load(open(sys.argv[1], "rb
 dest=results/${run#runs/}
 mkdir -p "$dest"
 cp "$run"/{config.toml,run.json,metrics.csv,policy.safetensors} "$dest/"
+if [ -f "$run/idm.csv" ]; then
+  cp "$run/idm.csv" "$dest/"
+  "$bin" idm-check --run "$run" --demos "assets/demos/$task.safetensors" > "$dest/idm-check.txt"
+fi
 unseen() { OMP_NUM_THREADS=1 taskset -c "$core" "$bin" eval --policy "$1" --task "$task" --episodes 50 --seed 1000 --json; }
 unseen "$run/policy.safetensors" > "$dest/unseen-eval.json"
 {
