@@ -40,6 +40,11 @@ pub enum RotMode {
     Pitch { e0: f32, e2: f32 },
 }
 
+/// SurRoL's jaw rule: a jaw action below 0 closes the jaw, any other opens it.
+pub fn jaw_closes(action: f32) -> bool {
+    action < 0.0
+}
+
 /// One PSM tool: its commanded pose, jaw and rapier bodies.
 #[derive(Clone, Debug)]
 pub struct Psm {
@@ -169,7 +174,7 @@ impl Psm {
         self.from_angle = self.angle;
         // The short way round, so a wrapped yaw does not spin the tool.
         self.delta_angle = wrap_angle(to_angle - self.angle);
-        self.closing = a[4] < 0.0;
+        self.closing = jaw_closes(a[4]);
     }
 
     /// Moves the wrist to fraction `frac` of this step's motion and the jaw one sub-step

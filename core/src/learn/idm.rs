@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::IdmConfig;
 use crate::demos::DemoSet;
-use crate::env::gripper::JAW_OPEN;
+use crate::env::gripper::{jaw_closes, JAW_OPEN};
 use crate::env::{Task, MAX_STEPS};
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::mlp::{add_named, Adam, Mlp};
@@ -182,9 +182,7 @@ impl InverseDynamics {
         }
         let (mut obs, mut next) = (Vec::with_capacity(slots.len() * T * o), Vec::with_capacity(slots.len() * T * o));
         for &e in &slots {
-            let ep = replay.episode_obs(e);
-            obs.extend_from_slice(&ep[..T * o]);
-            next.extend_from_slice(&ep[o..]);
+            push_transitions(replay.episode_obs(e), o, &mut obs, &mut next);
         }
         let labels = self.predict(&obs, &next)?;
         let per_episode = T * self.task.act_dim();
@@ -215,13 +213,19 @@ impl InverseDynamics {
     }
 }
 
-/// +1 where the jaw opens (a >= 0), -1 where it closes.
+/// +1 where the jaw action opens the jaw, -1 where it closes it (the scene's rule).
 fn jaw_sign(v: f32) -> f32 {
-    if v >= 0.0 {
-        1.0
-    } else {
+    if jaw_closes(v) {
         -1.0
+    } else {
+        1.0
     }
+}
+
+/// Appends the 50 transitions (o_t, o_t+1) of one episode's 51 observations.
+fn push_transitions(episode_obs: &[f32], o: usize, obs: &mut Vec<f32>, next: &mut Vec<f32>) {
+    obs.extend_from_slice(&episode_obs[..T * o]);
+    next.extend_from_slice(&episode_obs[o..]);
 }
 
 /// Fraction of jaw entries of flat [N, A] `predicted` with the sign of `reference`'s.
@@ -263,9 +267,7 @@ pub fn compare(idm: &InverseDynamics, set: &DemoSet) -> Result<IdmReport> {
     let (o, a) = (task.obs_dim(), task.act_dim());
     let (mut obs, mut next) = (vec![], vec![]);
     for e in 0..set.episodes {
-        let ep = &set.observation[e * (T + 1) * o..(e + 1) * (T + 1) * o];
-        obs.extend_from_slice(&ep[..T * o]);
-        next.extend_from_slice(&ep[o..]);
+        push_transitions(&set.observation[e * (T + 1) * o..(e + 1) * (T + 1) * o], o, &mut obs, &mut next);
     }
     let predicted = idm.predict(&obs, &next)?;
     let target = idm.targets(recorded);
