@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs, idempotently, everything a fresh machine of this kind lacks to build, run and test
 # acssil: the wasm32 target, wasm-bindgen-cli at Cargo.lock's wasm-bindgen version, Debian's
-# chromium and chromium-driver, and the npm packages. Only crates.io, Debian and npm are used.
+# chromium, chromium-driver, slurm-wlm and munge, numpy and safetensors, and the npm packages.
+# Only crates.io, Debian, PyPI and npm are used.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -29,6 +30,14 @@ if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; the
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq
   apt-get install -y -qq chromium chromium-driver >/dev/null
+fi
+
+# The sweep's Slurm test starts a one-node cluster (tests/slurm/cluster.sh).
+if ! command -v sbatch >/dev/null || ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
+  log "installing Debian's slurm-wlm and munge"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq slurm-wlm munge >/dev/null
 fi
 
 # The Python reader test of exported policies (tests/python) needs numpy and safetensors.

@@ -411,6 +411,8 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// A train row in metrics.csv every this many episodes.
     pub log_every_episodes: u64,
+    /// Demo episodes used, the file's first ones (0: all of them); the paper's Fig. 5(c).
+    pub demo_episodes: usize,
 }
 
 impl Default for TrainConfig {
@@ -423,6 +425,7 @@ impl Default for TrainConfig {
             eval_episodes: 20,
             checkpoint_every: 10_000,
             log_every_episodes: 20,
+            demo_episodes: 0,
         }
     }
 }

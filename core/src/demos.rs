@@ -56,7 +56,35 @@ impl StateDemos {
     }
 }
 
+/// Keeps the first `n` episodes of `[E, per_episode, width]` rows.
+fn keep_episodes(rows: &mut Vec<f32>, episodes: usize, n: usize) {
+    let per = rows.len() / episodes.max(1);
+    rows.truncate(n * per);
+}
+
+impl StateDemos {
+    /// The first `n` episodes (`train.demo_episodes`); `n` at most the episodes held.
+    pub fn first_episodes(mut self, n: usize) -> StateDemos {
+        let n = n.min(self.episodes);
+        for rows in [&mut self.observation, &mut self.achieved_goal, &mut self.desired_goal] {
+            keep_episodes(rows, self.episodes, n);
+        }
+        self.episodes = n;
+        self
+    }
+}
+
 impl DemoSet {
+    /// The first `n` episodes (`train.demo_episodes`); `n` at most the episodes held.
+    pub fn first_episodes(mut self, n: usize) -> DemoSet {
+        let n = n.min(self.episodes);
+        for rows in [&mut self.observation, &mut self.achieved_goal, &mut self.desired_goal].into_iter().chain(self.action.as_mut()) {
+            keep_episodes(rows, self.episodes, n);
+        }
+        self.episodes = n;
+        self
+    }
+
     /// Drops the actions: the view SSIL may use.
     pub fn into_state_only(self) -> StateDemos {
         StateDemos {
@@ -210,4 +238,34 @@ fn run_collection(
         progress(kept, attempts);
     }
     Ok(attempts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_episodes_keeps_the_leading_episodes_whole() {
+        let task = Task::NeedlePick;
+        let (o, a) = (task.obs_dim(), task.act_dim());
+        let rows = |e: usize, t: usize, w: usize| (0..e * t * w).map(|i| i as f32).collect::<Vec<_>>();
+        let set = DemoSet {
+            task,
+            seed: 1,
+            episodes: 3,
+            attempts: 3,
+            observation: rows(3, STATES_PER_EPISODE, o),
+            achieved_goal: rows(3, STATES_PER_EPISODE, 3),
+            desired_goal: rows(3, STATES_PER_EPISODE, 3),
+            action: Some(rows(3, MAX_STEPS, a)),
+        };
+        let two = set.clone().first_episodes(2);
+        assert_eq!(two.episodes, 2);
+        assert_eq!(two.observation[..], set.observation[..2 * STATES_PER_EPISODE * o]);
+        assert_eq!(two.desired_goal[..], set.desired_goal[..2 * STATES_PER_EPISODE * 3]);
+        assert_eq!(two.action.as_ref().unwrap()[..], set.action.as_ref().unwrap()[..2 * MAX_STEPS * a]);
+        let states = set.clone().into_state_only().first_episodes(1);
+        assert_eq!((states.episodes, states.observation.len()), (1, STATES_PER_EPISODE * o));
+        assert_eq!(set.clone().first_episodes(9), set, "more than held keeps them all");
+    }
 }

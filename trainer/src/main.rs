@@ -5,6 +5,8 @@ mod checkpoint;
 mod demos;
 mod eval;
 mod idm_check;
+mod report;
+mod sweep;
 mod train;
 
 use std::process::ExitCode;
@@ -28,6 +30,10 @@ enum Command {
     Demos(demos::DemosArgs),
     /// Compare an `inferred` run's inverse-dynamics model with a demo file's recorded actions.
     IdmCheck(idm_check::IdmCheckArgs),
+    /// A grid of runs, on local cores or as a Slurm job array; restartable.
+    Sweep(sweep::SweepArgs),
+    /// Table I, rliable's aggregates and learning curves from run folders (report.md + SVG).
+    Report(report::ReportArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -49,6 +55,8 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(args),
         Command::Demos(args) => demos::run(args),
         Command::IdmCheck(args) => idm_check::run(args),
+        Command::Sweep(args) => sweep::run(args),
+        Command::Report(args) => report::run(args),
         Command::Bench { what } => bench::run(what),
     };
     match result {

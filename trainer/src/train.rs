@@ -18,7 +18,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::checkpoint;
 
-#[derive(Args)]
+#[derive(Args, Default)]
 pub struct TrainArgs {
     /// Task (default needle-pick).
     #[arg(long)]
@@ -54,16 +54,42 @@ pub struct TrainArgs {
     keep_demos: bool,
 }
 
-/// The shipped demos for `task`, or the given file; refuses files for other tasks.
-pub fn load_demos(task: Task, path: Option<&Path>) -> anyhow::Result<StateDemos> {
-    let (path, bytes) = read_demo_file(task, path)?;
-    acssil_core::io::demos::load_state_demos(&bytes, task).with_context(|| format!("demos {}", path.display()))
+impl TrainArgs {
+    /// A new run of the shipped demos into `out`, as `acssil train --task .. --set ..` starts it.
+    pub fn fresh(task: Task, method: Method, seed: u64, steps: Option<u64>, set: Vec<String>, out: PathBuf) -> Self {
+        TrainArgs { task: Some(task), method: Some(method), seed: Some(seed), steps, set, out: Some(out), ..Default::default() }
+    }
+
+    /// `acssil train --resume DIR`.
+    pub fn resume(dir: PathBuf) -> Self {
+        TrainArgs { resume: Some(dir), ..Default::default() }
+    }
+}
+
+/// The shipped demos for the config's task, or the given file (refusing files for other
+/// tasks), cut to `train.demo_episodes`.
+pub fn load_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<StateDemos> {
+    let (path, bytes) = read_demo_file(cfg.task, path)?;
+    let demos = acssil_core::io::demos::load_state_demos(&bytes, cfg.task).with_context(|| format!("demos {}", path.display()))?;
+    let n = demo_episodes(cfg, demos.episodes, &path)?;
+    Ok(demos.first_episodes(n))
 }
 
 /// The demos with their actions, for `replay.demos = "recorded"` only.
-fn load_demos_with_actions(task: Task, path: Option<&Path>) -> anyhow::Result<DemoSet> {
-    let (path, bytes) = read_demo_file(task, path)?;
-    acssil_core::io::demos::load_demo_set(&bytes, task).with_context(|| format!("demos {}", path.display()))
+fn load_demos_with_actions(cfg: &Config, path: Option<&Path>) -> anyhow::Result<DemoSet> {
+    let (path, bytes) = read_demo_file(cfg.task, path)?;
+    let set = acssil_core::io::demos::load_demo_set(&bytes, cfg.task).with_context(|| format!("demos {}", path.display()))?;
+    let n = demo_episodes(cfg, set.episodes, &path)?;
+    Ok(set.first_episodes(n))
+}
+
+/// How many of a file's `held` episodes the run uses.
+fn demo_episodes(cfg: &Config, held: usize, path: &Path) -> anyhow::Result<usize> {
+    match cfg.train.demo_episodes {
+        0 => Ok(held),
+        n if n <= held => Ok(n),
+        n => bail!("train.demo_episodes = {n}, but {} holds {held} episodes", path.display()),
+    }
 }
 
 /// What `replay.demos` stores in the replay buffer before training.
@@ -89,7 +115,7 @@ pub fn run_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<(ReplayDem
             cfg.method
         ),
         DemoReplay::Inferred => {
-            let states = load_demos(cfg.task, path)?;
+            let states = load_demos(cfg, path)?;
             let view = if guidance == Guidance::None { LearnerDemos::None } else { LearnerDemos::States(states.clone()) };
             Ok((ReplayDemos::Inferred(states), view))
         }
@@ -97,12 +123,12 @@ pub fn run_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<(ReplayDem
             ReplayDemos::None,
             match guidance {
                 Guidance::None => LearnerDemos::None,
-                Guidance::StateOnly => LearnerDemos::States(load_demos(cfg.task, path)?),
-                Guidance::Actions => LearnerDemos::for_method(cfg.method, load_demos_with_actions(cfg.task, path)?)?,
+                Guidance::StateOnly => LearnerDemos::States(load_demos(cfg, path)?),
+                Guidance::Actions => LearnerDemos::for_method(cfg.method, load_demos_with_actions(cfg, path)?)?,
             },
         )),
         DemoReplay::Recorded => {
-            let set = load_demos_with_actions(cfg.task, path)?;
+            let set = load_demos_with_actions(cfg, path)?;
             let view = LearnerDemos::for_method(cfg.method, set.clone())?;
             Ok((ReplayDemos::Recorded(set), view))
         }
@@ -152,7 +178,8 @@ pub fn apply_set(cfg: &Config, assignment: &str) -> anyhow::Result<Config> {
     root.try_into().with_context(|| format!("--set {assignment}"))
 }
 
-fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
+/// The config a new run of `args` trains with (file, then flags, then `--set`s), checked.
+pub fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
     let mut cfg = match &args.config {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
@@ -274,7 +301,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 trainer.learner.cfg_mut().train.steps = s;
             }
             if args.keep_demos && !trainer.cfg().replay.keep_demos {
-                let set = load_demos_with_actions(trainer.cfg().task, demos_path.as_deref())?;
+                let set = load_demos_with_actions(trainer.cfg(), demos_path.as_deref())?;
                 trainer.keep_demos_from_now(&set)?;
                 let mut run = run.clone();
                 run["keep_demos_from_step"] = trainer.env_steps.into();
@@ -307,6 +334,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             let run = serde_json::json!({
                 "command": std::env::args().collect::<Vec<_>>(),
                 "git_revision": env!("ACSSIL_GIT_REVISION"),
+                "scene_version": acssil_core::env::SCENE_VERSION,
                 "demos": args.demos.as_ref().map(|p| p.display().to_string()),
                 "replay_demos": cfg.replay.demos.name(),
                 "replay_keep_demos": cfg.replay.keep_demos,

@@ -170,6 +170,7 @@ fn bad_input_is_refused_with_exit_2() {
         &["train", "--set", "replay.demos=\"none\"", "--set", "replay.keep_demos=true", "--out", d.to_str().unwrap()],
         "replay.keep_demos keeps the recorded demo episodes",
     );
+    expect_2(&["train", "--set", "train.demo_episodes=101", "--out", d.to_str().unwrap()], "train.demo_episodes = 101, but");
     let gauze = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/demos/gauze-retrieve.safetensors");
     expect_2(&["train", "--demos", gauze, "--out", d.to_str().unwrap()], "expected needle-pick");
 

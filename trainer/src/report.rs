@@ -1,0 +1,592 @@
+//! `acssil report`: reads run folders and writes report.md and SVG figures: the paper's
+//! Table I beside ours, rliable's aggregates (IQM with stratified-bootstrap confidence
+//! intervals, the probability of improvement), and learning curves (Table I, Fig. 4 and
+//! Fig. 5 analogues). Runs are pooled only when their configs are equal apart from the seed,
+//! and every cell names the settings and revisions that made it. The same runs give the same
+//! bytes.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use acssil_core::config::{Config, Method};
+use acssil_core::env::Task;
+use anyhow::{bail, Context};
+use clap::Args;
+use rand::{Rng, SeedableRng};
+
+#[derive(Args)]
+pub struct ReportArgs {
+    /// Folders to search for run folders (any depth).
+    #[arg(required = true)]
+    roots: Vec<PathBuf>,
+    /// Where report.md and the figures go.
+    #[arg(long, default_value = "results/report")]
+    out: PathBuf,
+}
+
+/// The columns of the paper's Table I, and its values (mean, std over 10 seeds) per task in
+/// `Task::ALL` order.
+const TABLE_I: [(Method, [(f64, f64); 4]); 6] = [
+    (Method::Amp, [(0.77, 0.10), (0.50, 0.07), (0.05, 0.04), (0.04, 0.03)]),
+    (Method::Ddpgbc, [(0.96, 0.02), (0.68, 0.08), (0.24, 0.10), (0.16, 0.06)]),
+    (Method::Awac, [(0.96, 0.02), (0.88, 0.05), (0.48, 0.19), (0.18, 0.08)]),
+    (Method::Col, [(0.99, 0.02), (0.89, 0.07), (0.85, 0.10), (0.22, 0.09)]),
+    (Method::Dex, [(0.99, 0.02), (0.85, 0.06), (0.95, 0.05), (0.77, 0.11)]),
+    (Method::AcSsil, [(0.99, 0.02), (0.89, 0.04), (0.94, 0.04), (0.83, 0.08)]),
+];
+
+/// Base AC's values the paper's text gives (Sect. IV-C): PegTransfer 0.81, NeedleRegrasp 0.02.
+const BASE_AC_PAPER: [Option<f64>; 4] = [None, None, Some(0.81), Some(0.02)];
+
+/// Settings that choose how, not what, is computed: the k-NN search (both are exact).
+const HOW_ONLY: [&str; 1] = ["ssil.knn"];
+
+/// Bootstrap resamples and their fixed seed, so the report's bytes repeat.
+const BOOTSTRAP_REPS: usize = 2000;
+const BOOTSTRAP_SEED: u64 = 0xac55_11;
+
+struct Run {
+    dir: PathBuf,
+    seed: u64,
+    revision: String,
+    /// run.json's scene_version ("—" for runs from before it was recorded).
+    scene: String,
+    /// (step, eval success) of every evaluation.
+    curve: Vec<(u64, f64)>,
+    /// policy.safetensors written and the last evaluation at the config's final step.
+    finished: bool,
+}
+
+impl Run {
+    fn final_success(&self) -> Option<f64> {
+        if self.finished { self.curve.last().map(|&(_, s)| s) } else { None }
+    }
+}
+
+/// Runs of one folder (`<task>/<method>[-<variant>]` above the s<seed> folders) whose configs
+/// and scene version agree apart from the seed.
+struct Cell {
+    task: Task,
+    method: Method,
+    /// The folder above s<seed>, as found under the roots.
+    label: String,
+    scene: String,
+    config: Config,
+    /// `key = value` where the config differs from the method's defaults.
+    settings: Vec<String>,
+    runs: Vec<Run>,
+}
+
+impl Cell {
+    fn finals(&self) -> Vec<f64> {
+        self.runs.iter().filter_map(Run::final_success).collect()
+    }
+
+    /// The paper's protocol: defaults throughout (`replay.demos = "recorded"`), apart from
+    /// how-only settings.
+    fn is_paper_protocol(&self) -> bool {
+        self.settings.iter().all(|s| HOW_ONLY.iter().any(|k| s.starts_with(&format!("{k} ="))))
+    }
+
+    /// Only `key` (besides how-only settings) differs from the defaults.
+    fn varies_only(&self, key: &str) -> bool {
+        self.settings.iter().all(|s| s.starts_with(&format!("{key} =")) || HOW_ONLY.iter().any(|k| s.starts_with(&format!("{k} ="))))
+    }
+
+    fn revisions(&self) -> String {
+        let mut r: Vec<&str> = self.runs.iter().map(|r| r.revision.as_str()).collect();
+        r.sort();
+        r.dedup();
+        r.join(", ")
+    }
+}
+
+pub fn run(args: ReportArgs) -> anyhow::Result<()> {
+    let mut dirs = Vec::new();
+    for root in &args.roots {
+        if !root.is_dir() {
+            bail!("{} is not a folder", root.display());
+        }
+        find_runs(root, &mut dirs)?;
+    }
+    let mut skipped = Vec::new();
+    let mut runs = Vec::new();
+    for dir in dirs {
+        match read_run(&dir) {
+            Ok(r) => runs.push(r),
+            Err(e) => {
+                eprintln!("acssil report: skipped {}: {e:#}", dir.display());
+                skipped.push(format!("{}: {e:#}", dir.display()));
+            }
+        }
+    }
+    if runs.is_empty() {
+        bail!("no run folders (config.toml with metrics.csv) under {}", args.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    let cells = group(runs)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let figures = write_figures(&cells, &args.out)?;
+    let md = report_markdown(&args.roots, &cells, &skipped, &figures);
+    crate::write_atomically(&args.out.join("report.md"), md.as_bytes())?;
+    eprintln!(
+        "acssil report: {} runs in {} cells -> {} ({} figures)",
+        cells.iter().map(|c| c.runs.len()).sum::<usize>(),
+        cells.len(),
+        args.out.join("report.md").display(),
+        figures.len()
+    );
+    Ok(())
+}
+
+/// Every folder under `root` holding config.toml and metrics.csv, in path order.
+fn find_runs(root: &Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
+    if root.join("config.toml").is_file() && root.join("metrics.csv").is_file() {
+        out.push(root.to_path_buf());
+        return Ok(());
+    }
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(root)
+        .with_context(|| format!("reading {}", root.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    entries.sort();
+    for e in entries {
+        find_runs(&e, out)?;
+    }
+    Ok(())
+}
+
+fn read_run(dir: &Path) -> anyhow::Result<(Config, PathBuf, Run)> {
+    let text = std::fs::read_to_string(dir.join("config.toml"))?;
+    let config: Config = toml::from_str(&text).context("config.toml is not a config of this version")?;
+    let run_json = std::fs::read_to_string(dir.join("run.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .unwrap_or_default();
+    let revision = run_json["git_revision"].as_str().map_or_else(|| "unknown".to_string(), |r| r.chars().take(7).collect());
+    let scene = run_json["scene_version"].as_u64().map_or_else(|| "—".to_string(), |v| v.to_string());
+    let metrics = std::fs::read_to_string(dir.join("metrics.csv"))?;
+    let mut lines = metrics.lines();
+    let header: Vec<&str> = lines.next().context("metrics.csv is empty")?.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).with_context(|| format!("metrics.csv has no {name} column"));
+    let (step_col, kind_col, success_col) = (col("step")?, col("kind")?, col("eval/success_rate")?);
+    let mut curve = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.get(kind_col) != Some(&"eval") {
+            continue;
+        }
+        let parse = |c: usize| fields.get(c).and_then(|v| v.parse::<f64>().ok());
+        let (Some(step), Some(success)) = (parse(step_col), parse(success_col)) else {
+            bail!("metrics.csv line {}: an eval row without step or success", i + 2);
+        };
+        curve.push((step as u64, success));
+    }
+    let finished = dir.join("policy.safetensors").is_file() && curve.last().is_some_and(|&(s, _)| s == config.train.steps);
+    let group = dir.parent().map_or_else(|| dir.to_path_buf(), Path::to_path_buf);
+    Ok((config.clone(), group, Run { dir: dir.to_path_buf(), seed: config.seed, revision, scene, curve, finished }))
+}
+
+/// Flat `key = value` lines of a config, seed left out.
+fn flat(config: &Config) -> anyhow::Result<BTreeMap<String, String>> {
+    fn walk(v: &toml::Value, prefix: &str, out: &mut BTreeMap<String, String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    walk(v, &if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") }, out);
+                }
+            }
+            v => {
+                out.insert(prefix.to_string(), v.to_string());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(&toml::Value::try_from(config)?, "", &mut out);
+    out.remove("seed");
+    Ok(out)
+}
+
+/// Cells keyed by task, folder, scene version and config (seed aside); a folder holding runs
+/// of several configs gives one cell each, with a numbered suffix: nothing of different
+/// settings is pooled, nor runs of different folders.
+fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
+    let mut by_key: BTreeMap<(usize, PathBuf, String, String), (Config, Vec<Run>)> = BTreeMap::new();
+    for (config, folder, run) in runs {
+        let task_rank = Task::ALL.iter().position(|t| *t == config.task).unwrap_or(0);
+        let key = (task_rank, folder, run.scene.clone(), toml::to_string(&Config { seed: 0, ..config.clone() })?);
+        by_key.entry(key).or_insert_with(|| (config, Vec::new())).1.push(run);
+    }
+    let mut cells = Vec::new();
+    let mut seen: BTreeMap<PathBuf, usize> = BTreeMap::new();
+    for ((_, folder, scene, _), (config, mut runs)) in by_key {
+        runs.sort_by_key(|r| (r.seed, r.dir.clone()));
+        let n = seen.entry(folder.clone()).or_insert(0);
+        *n += 1;
+        let label = folder.display().to_string();
+        let label = if *n == 1 { label } else { format!("{label} (settings {n})") };
+        let defaults = flat(&Config { task: config.task, method: config.method, ..Config::default() })?;
+        let settings = flat(&config)?
+            .into_iter()
+            .filter(|(k, v)| defaults.get(k) != Some(v))
+            .map(|(k, v)| format!("{k} = {v}"))
+            .collect();
+        cells.push(Cell { task: config.task, method: config.method, label, scene, config, settings, runs });
+    }
+    Ok(cells)
+}
+
+/// The paper-protocol cell of a task and method with the most finished runs (ties: first label).
+fn table_cell<'a>(cells: &'a [Cell], task: Task, method: Method) -> Option<&'a Cell> {
+    let mut best: Option<&Cell> = None;
+    for c in cells.iter().filter(|c| c.task == task && c.method == method && c.is_paper_protocol() && !c.finals().is_empty()) {
+        if best.is_none_or(|b| c.finals().len() > b.finals().len()) {
+            best = Some(c);
+        }
+    }
+    best
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// Population standard deviation (the paper does not say which; our tables use this one).
+fn std(v: &[f64]) -> f64 {
+    let m = mean(v);
+    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// The interquartile mean as rliable computes it (scipy's trim_mean at 0.25): sorted, with
+/// floor(n/4) values cut from each end.
+pub fn iqm(scores: &[f64]) -> f64 {
+    let mut s = scores.to_vec();
+    s.sort_by(f64::total_cmp);
+    let cut = s.len() / 4;
+    mean(&s[cut..s.len() - cut])
+}
+
+/// numpy's default percentile (linear between order statistics), q in [0, 100].
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q / 100.0 * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// A 95% interval of `statistic` over stratified bootstrap resamples: each stratum (a task's
+/// runs; for two methods, each method's runs of a task) resampled with replacement on its own.
+fn bootstrap_ci(strata: &[Vec<f64>], statistic: impl Fn(&[Vec<f64>]) -> f64, rng: &mut rand_chacha::ChaCha8Rng) -> (f64, f64) {
+    let mut stats: Vec<f64> = (0..BOOTSTRAP_REPS)
+        .map(|_| {
+            let sample: Vec<Vec<f64>> = strata.iter().map(|s| (0..s.len()).map(|_| s[rng.random_range(0..s.len())]).collect()).collect();
+            statistic(&sample)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    (percentile(&stats, 2.5), percentile(&stats, 97.5))
+}
+
+/// P(X > Y) as rliable defines it: per task, the share of run pairs where x beats y (ties
+/// count half), averaged over tasks. `pairs[t] = (x's scores, y's scores)` of task t.
+pub fn probability_of_improvement(pairs: &[(Vec<f64>, Vec<f64>)]) -> f64 {
+    let per_task = |(x, y): &(Vec<f64>, Vec<f64>)| {
+        let wins: f64 = x.iter().flat_map(|a| y.iter().map(move |b| if a > b { 1.0 } else if a == b { 0.5 } else { 0.0 })).sum();
+        wins / (x.len() * y.len()) as f64
+    };
+    pairs.iter().map(per_task).sum::<f64>() / pairs.len() as f64
+}
+
+fn fmt_ms(v: &[f64]) -> String {
+    format!("{:.2} ± {:.2} ({})", mean(v), std(v), v.len())
+}
+
+fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figures: &[(String, String)]) -> String {
+    let mut md = String::new();
+    let roots_text = roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(" ");
+    let n_runs: usize = cells.iter().map(|c| c.runs.len()).sum();
+    let n_finished: usize = cells.iter().map(|c| c.finals().len()).sum();
+    let _ = writeln!(md, "# Report\n");
+    let _ = writeln!(
+        md,
+        "Built by `acssil report {roots_text}` from {n_runs} run folders ({n_finished} finished) in {} cells. A cell is the seeds of \
+         one folder whose configs (and scene versions) are equal apart from the seed; cells are never pooled. \
+         Success is the evaluation at the run's last step (`train.eval_episodes`, 20 by default); ± is the standard deviation over seeds \
+         (population), with the number of seeds in brackets. Unfinished runs are listed but not counted.\n",
+        cells.len()
+    );
+
+    let _ = writeln!(md, "## Table I\n");
+    let _ = writeln!(
+        md,
+        "The paper's protocol (`replay.demos = \"recorded\"`, every other setting at its default; the k-NN search \
+         may be either exact one). Ours, then the paper's value (10 seeds); Base AC's paper values are from its text.\n"
+    );
+    let methods: Vec<Method> = std::iter::once(Method::BaseAc).chain(TABLE_I.iter().map(|(m, _)| *m)).collect();
+    let _ = writeln!(md, "| task | {} |", methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(methods.len()));
+    for (t, task) in Task::ALL.iter().enumerate() {
+        let mut row = format!("| {task} |");
+        for m in &methods {
+            let ours = table_cell(cells, *task, *m).map_or_else(|| "—".to_string(), |c| fmt_ms(&c.finals()));
+            let paper = match m {
+                Method::BaseAc => BASE_AC_PAPER[t].map_or_else(|| "—".to_string(), |v| format!("{v:.2}")),
+                _ => TABLE_I.iter().find(|(pm, _)| pm == m).map_or_else(String::new, |(_, v)| format!("{:.2} ± {:.2}", v[t].0, v[t].1)),
+            };
+            let _ = write!(row, " {ours} · paper {paper} |");
+        }
+        let _ = writeln!(md, "{row}");
+    }
+
+    let _ = writeln!(md, "\n## Aggregates (rliable)\n");
+    let _ = writeln!(
+        md,
+        "Over the Table I cells above: the interquartile mean of every finished run's success, pooled over the tasks \
+         the method has runs on, with a 95% stratified bootstrap interval ({BOOTSTRAP_REPS} resamples of each task's \
+         runs, seed {BOOTSTRAP_SEED:#x}); and the probability that AC-SSIL beats each method (per task, the share of \
+         run pairs AC-SSIL wins, ties half, averaged over the tasks both have runs on), with its interval.\n"
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
+    let _ = writeln!(md, "| method | tasks | runs | IQM | 95% CI | P(AC-SSIL > method) | 95% CI |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    let finals_of = |m: Method| -> Vec<(Task, Vec<f64>)> {
+        Task::ALL.iter().filter_map(|&t| table_cell(cells, t, m).map(|c| (t, c.finals()))).collect()
+    };
+    let ours = finals_of(Method::AcSsil);
+    for m in &methods {
+        let per_task = finals_of(*m);
+        if per_task.is_empty() {
+            continue;
+        }
+        let strata: Vec<Vec<f64>> = per_task.iter().map(|(_, v)| v.clone()).collect();
+        let pooled_iqm = |s: &[Vec<f64>]| iqm(&s.concat());
+        let (lo, hi) = bootstrap_ci(&strata, pooled_iqm, &mut rng);
+        let mut row = format!(
+            "| {m} | {} | {} | {:.3} | [{lo:.3}, {hi:.3}] |",
+            per_task.len(),
+            strata.iter().map(Vec::len).sum::<usize>(),
+            pooled_iqm(&strata)
+        );
+        let pairs: Vec<(Vec<f64>, Vec<f64>)> = ours
+            .iter()
+            .filter_map(|(t, x)| per_task.iter().find(|(u, _)| u == t).map(|(_, y)| (x.clone(), y.clone())))
+            .collect();
+        if *m == Method::AcSsil || pairs.is_empty() {
+            row.push_str(" — | — |");
+        } else {
+            let strata: Vec<Vec<f64>> = pairs.iter().flat_map(|(x, y)| [x.clone(), y.clone()]).collect();
+            let poi = |s: &[Vec<f64>]| probability_of_improvement(&s.chunks(2).map(|p| (p[0].clone(), p[1].clone())).collect::<Vec<_>>());
+            let (lo, hi) = bootstrap_ci(&strata, poi, &mut rng);
+            let tasks = if pairs.len() == 1 { "1 task".to_string() } else { format!("{} tasks", pairs.len()) };
+            let _ = write!(row, " {:.3} ({tasks}) | [{lo:.3}, {hi:.3}] |", probability_of_improvement(&pairs));
+        }
+        let _ = writeln!(md, "{row}");
+    }
+
+    let _ = writeln!(md, "\n## Figures\n");
+    for (file, caption) in figures {
+        let _ = writeln!(md, "![{caption}]({file})\n\n{caption}\n");
+    }
+
+    let _ = writeln!(md, "## Every cell\n");
+    let _ = writeln!(md, "| cell | method | replay.demos | scene | precision | settings (besides the defaults) | revisions | seeds | finished | final success |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+    for c in cells {
+        let finals = c.finals();
+        let unfinished: Vec<String> = c
+            .runs
+            .iter()
+            .filter(|r| !r.finished)
+            .map(|r| format!("s{} at {}", r.seed, r.curve.last().map_or(0, |p| p.0)))
+            .collect();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | f32 | {} | {} | {} | {}{} | {} |",
+            c.label,
+            c.method,
+            c.config.replay.demos,
+            c.scene,
+            if c.settings.is_empty() { "—".to_string() } else { c.settings.join("; ").replace('|', "\\|") },
+            c.revisions(),
+            c.runs.iter().map(|r| r.seed.to_string()).collect::<Vec<_>>().join(", "),
+            finals.len(),
+            if unfinished.is_empty() { String::new() } else { format!(" (in progress: {})", unfinished.join(", ")) },
+            if finals.is_empty() { "—".to_string() } else { fmt_ms(&finals) },
+        );
+    }
+    if !skipped.is_empty() {
+        let _ = writeln!(md, "\n## Skipped folders\n");
+        for s in skipped {
+            let _ = writeln!(md, "- {s}");
+        }
+    }
+    md
+}
+
+/// One learning-curve series: mean over the finished runs at each step, and the std band.
+struct Series {
+    label: String,
+    /// Index into the palette: a method keeps its colour in every panel.
+    colour: usize,
+    points: Vec<(f64, f64, f64)>,
+}
+
+fn series(label: String, colour: usize, cell: &Cell) -> Option<Series> {
+    let finished: Vec<&Run> = cell.runs.iter().filter(|r| r.finished).collect();
+    if finished.is_empty() {
+        return None;
+    }
+    let mut at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for r in &finished {
+        for &(s, v) in &r.curve {
+            at.entry(s).or_default().push(v);
+        }
+    }
+    let points = at.into_iter().map(|(s, v)| (s as f64 / 1000.0, mean(&v), std(&v))).collect();
+    Some(Series { label: format!("{label} ({})", finished.len()), colour, points })
+}
+
+/// A figure's panels: (title, series).
+type Panels = Vec<(String, Vec<Series>)>;
+
+fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, String)>> {
+    let colour = |m: Method| Method::ALL.iter().position(|x| *x == m).unwrap_or(0);
+    let methods_panels = |methods: &[Method]| -> Panels {
+        Task::ALL
+            .iter()
+            .map(|&t| {
+                let s = methods.iter().filter_map(|&m| table_cell(cells, t, m).and_then(|c| series(m.to_string(), colour(m), c)));
+                (t.to_string(), s.collect())
+            })
+            .collect()
+    };
+    let table_methods: Vec<Method> = std::iter::once(Method::BaseAc).chain(TABLE_I.iter().map(|(m, _)| *m)).collect();
+    let peg = |m: Method, key: &str| -> Vec<&Cell> {
+        cells.iter().filter(|c| c.task == Task::PegTransfer && c.method == m && c.varies_only(key) && !c.finals().is_empty()).collect()
+    };
+    // One series per value of `key` among AC-SSIL's PegTransfer cells that vary only it.
+    let sensitivity = |key: &str, value: &dyn Fn(&Config) -> usize, name: &dyn Fn(usize) -> String| -> Vec<Series> {
+        let mut by_value: BTreeMap<usize, &Cell> = BTreeMap::new();
+        for c in peg(Method::AcSsil, key) {
+            let best = by_value.entry(value(&c.config)).or_insert(c);
+            if c.finals().len() > best.finals().len() {
+                *best = c;
+            }
+        }
+        by_value.into_iter().enumerate().filter_map(|(i, (v, c))| series(name(v), i, c)).collect()
+    };
+    let k_series = sensitivity("ssil.k_neighbours", &|c| c.ssil.k_neighbours, &|k| format!("K = {k}"));
+    let demo_series = sensitivity(
+        "train.demo_episodes",
+        &|c| if c.train.demo_episodes == 0 { usize::MAX } else { c.train.demo_episodes },
+        &|n| if n == usize::MAX { "all demos".to_string() } else { format!("{n} demos") },
+    );
+    let ablation: Vec<Series> = [Method::BaseAc, Method::ActorSsil, Method::AcSsil]
+        .iter()
+        .filter_map(|&m| table_cell(cells, Task::PegTransfer, m).and_then(|c| series(m.to_string(), colour(m), c)))
+        .collect();
+    let figures: [(&str, String, Panels); 3] = [
+        ("curves-table1.svg", "Learning curves of the Table I methods (mean over seeds, band ± 1 std)".into(), methods_panels(&table_methods)),
+        (
+            "fig4.svg",
+            "Fig. 4 analogue: Base AC, AC-BC, AC-STD and AC-SSIL (mean over seeds, band ± 1 std)".into(),
+            methods_panels(&[Method::BaseAc, Method::AcBc, Method::AcStd, Method::AcSsil]),
+        ),
+        (
+            "fig5.svg",
+            "Fig. 5 analogue on PegTransfer: (a) the ablation, (b) the number K of neighbours, (c) the demo amount".into(),
+            vec![("(a) ablation".into(), ablation), ("(b) K".into(), k_series), ("(c) demos".into(), demo_series)],
+        ),
+    ];
+    let mut written = Vec::new();
+    for (file, caption, panels) in figures {
+        if panels.iter().all(|(_, s)| s.is_empty()) {
+            continue;
+        }
+        let svg = draw(&panels).with_context(|| format!("drawing {file}"))?;
+        crate::write_atomically(&out.join(file), svg.as_bytes())?;
+        written.push((file.to_string(), caption));
+    }
+    Ok(written)
+}
+
+fn draw(panels: &Panels) -> anyhow::Result<String> {
+    use plotters::prelude::*;
+    const COLOURS: [RGBColor; 10] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+        RGBColor(188, 189, 34),
+        RGBColor(23, 190, 207),
+    ];
+    let cols = if panels.len() == 4 { 2 } else { panels.len().min(3) };
+    let rows = panels.len().div_ceil(cols);
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (480 * cols as u32, 340 * rows as u32)).into_drawing_area();
+        root.fill(&WHITE)?;
+        for (area, (title, series)) in root.split_evenly((rows, cols)).iter().zip(panels) {
+            let x_max = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).fold(1.0f64, f64::max);
+            let mut chart = ChartBuilder::on(area)
+                .caption(title, ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(32)
+                .y_label_area_size(40)
+                .build_cartesian_2d(0f64..x_max, 0f64..1.05f64)?;
+            chart.configure_mesh().x_desc("env steps (K)").y_desc("success").light_line_style(WHITE).draw()?;
+            for s in series {
+                let colour = COLOURS[s.colour % COLOURS.len()];
+                let band: Vec<(f64, f64)> = s
+                    .points
+                    .iter()
+                    .map(|p| (p.0, (p.1 + p.2).min(1.0)))
+                    .chain(s.points.iter().rev().map(|p| (p.0, (p.1 - p.2).max(0.0))))
+                    .collect();
+                chart.draw_series(std::iter::once(Polygon::new(band, colour.mix(0.15).filled())))?;
+                chart
+                    .draw_series(LineSeries::new(s.points.iter().map(|p| (p.0, p.1)), colour.stroke_width(2)))?
+                    .label(s.label.clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+            }
+            if !series.is_empty() {
+                chart.configure_series_labels().position(SeriesLabelPosition::LowerRight).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+            }
+        }
+        root.present()?;
+    }
+    Ok(svg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iqm_cuts_a_quarter_from_each_end_as_scipy_does() {
+        assert_eq!(iqm(&[0.2, 1.0, 0.5, 0.9]), 0.7);
+        // n = 5: floor(5/4) = 1 cut each end.
+        assert!((iqm(&[0.0, 0.1, 0.2, 0.3, 1.0]) - 0.2).abs() < 1e-12);
+        // n = 3: nothing cut.
+        assert!((iqm(&[0.0, 0.3, 0.9]) - 0.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn probability_of_improvement_counts_ties_half_and_averages_tasks() {
+        // Task 1: x = [1.0, 0.5], y = [0.5]: pairs win, tie -> 0.75. Task 2: x = [0.0], y = [1.0] -> 0.
+        let p = probability_of_improvement(&[(vec![1.0, 0.5], vec![0.5]), (vec![0.0], vec![1.0])]);
+        assert!((p - 0.375).abs() < 1e-12);
+    }
+
+    #[test]
+    fn percentile_interpolates_as_numpy() {
+        let s = [0.0, 1.0, 2.0, 3.0];
+        assert_eq!(percentile(&s, 50.0), 1.5);
+        assert!((percentile(&s, 2.5) - 0.075).abs() < 1e-12);
+        assert_eq!(percentile(&s, 100.0), 3.0);
+    }
+}

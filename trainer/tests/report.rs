@@ -1,0 +1,107 @@
+//! `acssil report` on hand-made run folders whose numbers are worked out below.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn fresh_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("acssil-report-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+const HEADER: &str = "step,episode,kind,train/success_rate,eval/success_rate,eval/return";
+
+/// A run folder: a config of defaults but task, method, seed and `extra`; eval rows at 50K,
+/// 100K and 150K (or the first two only, unfinished) ending at `last`.
+fn run(root: &Path, folder: &str, task: &str, method: &str, seed: u64, extra: &str, last: f64, finished: bool) {
+    let dir = root.join(folder).join(format!("s{seed}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("config.toml"), format!("task = \"{task}\"\nmethod = \"{method}\"\nseed = {seed}\n{extra}")).unwrap();
+    std::fs::write(dir.join("run.json"), "{\"git_revision\": \"0123456789abcdef\", \"scene_version\": 4}").unwrap();
+    let mut metrics = format!("{HEADER}\n1000,20,train,0,,\n50000,1000,eval,,0.1,-45\n100000,2000,eval,,{},-40\n", last / 2.0);
+    if finished {
+        metrics.push_str(&format!("150000,3000,eval,,{last},-30\n"));
+        std::fs::write(dir.join("policy.safetensors"), b"").unwrap();
+    }
+    std::fs::write(dir.join("metrics.csv"), metrics).unwrap();
+}
+
+fn report(roots: &[&Path], out: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_acssil")).arg("report").args(roots).arg("--out").arg(out).output().unwrap()
+}
+
+#[test]
+fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
+    let root = fresh_dir("runs");
+    let runs = root.join("runs");
+    for (seed, last) in [(1, 1.0), (2, 0.9), (3, 0.5)] {
+        run(&runs, "needle-pick/ac-ssil", "needle-pick", "ac-ssil", seed, "", last, true);
+    }
+    run(&runs, "needle-pick/base-ac", "needle-pick", "base-ac", 1, "", 0.5, true);
+    run(&runs, "needle-pick/base-ac", "needle-pick", "base-ac", 2, "", 0.0, true);
+    // Another setting in its own folder, and one hidden in the same folder: neither is pooled.
+    run(&runs, "needle-pick/ac-ssil-none", "needle-pick", "ac-ssil", 1, "[replay]\ndemos = \"none\"\n", 0.0, true);
+    run(&runs, "needle-pick/dex", "needle-pick", "dex", 1, "", 1.0, true);
+    run(&runs, "needle-pick/dex", "needle-pick", "dex", 2, "[ssil]\nk_neighbours = 7\n", 0.2, true);
+    run(&runs, "peg-transfer/ac-ssil", "peg-transfer", "ac-ssil", 1, "[ssil]\nknn = \"gemm\"\n", 0.75, true);
+    run(&runs, "peg-transfer/ac-ssil-k10", "peg-transfer", "ac-ssil", 1, "[ssil]\nk_neighbours = 10\n", 0.6, true);
+    run(&runs, "peg-transfer/base-ac", "peg-transfer", "base-ac", 1, "", 0.4, false);
+    std::fs::create_dir_all(runs.join("broken/s1")).unwrap();
+    std::fs::write(runs.join("broken/s1/config.toml"), "seed = \"one\"").unwrap();
+    std::fs::write(runs.join("broken/s1/metrics.csv"), HEADER).unwrap();
+
+    let (a, b) = (root.join("a"), root.join("b"));
+    let o = report(&[&runs], &a);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(a.join("report.md")).unwrap();
+    let row = |task: &str| md.lines().find(|l| l.starts_with(&format!("| {task} |"))).unwrap_or_else(|| panic!("no {task} row in {md}")).to_string();
+
+    // Table I, needle-pick: AC-SSIL 1.0, 0.9, 0.5 -> mean 0.80, population std
+    // sqrt((0.04 + 0.01 + 0.09) / 3) = 0.216; Base AC 0.5, 0.0 -> 0.25 ± 0.25. The replay.demos
+    // = "none" run and DEX's K = 7 seed are cells of their own, outside Table I.
+    let np = row("needle-pick");
+    assert!(np.contains("0.80 ± 0.22 (3) · paper 0.99 ± 0.02"), "{np}");
+    assert!(np.contains("0.25 ± 0.25 (2) · paper —"), "{np}");
+    assert!(np.contains("1.00 ± 0.00 (1) · paper 0.99 ± 0.02"), "DEX seed 1 only: {np}");
+    // peg-transfer: ssil.knn chooses only the search, so that run is Table I's; Base AC is
+    // unfinished and not counted.
+    let pt = row("peg-transfer");
+    assert!(pt.contains("0.75 ± 0.00 (1) · paper 0.94 ± 0.04"), "{pt}");
+    assert!(pt.contains("— · paper 0.81"), "{pt}");
+
+    // IQM of AC-SSIL over both tasks: [0.5, 0.75, 0.9, 1.0], one cut from each end -> 0.825.
+    // P(AC-SSIL > Base AC) on needle-pick alone: of the 6 pairs, 5 wins and a tie (0.5 = 0.5)
+    // -> 5.5 / 6 = 0.917.
+    let agg = |m: &str| md.lines().find(|l| l.starts_with(&format!("| {m} | "))).unwrap_or_else(|| panic!("no {m} row")).to_string();
+    assert!(agg("ac-ssil").starts_with("| ac-ssil | 2 | 4 | 0.825 |"), "{}", agg("ac-ssil"));
+    assert!(agg("base-ac").contains("| 0.917 (1 task) |"), "{}", agg("base-ac"));
+    assert!(agg("base-ac").starts_with("| base-ac | 1 | 2 | 0.250 |"), "{}", agg("base-ac"));
+
+    // Every cell, with its settings; nothing pooled across folders or settings.
+    for line in [
+        "needle-pick/ac-ssil-none | ac-ssil | none | 4 | f32 | replay.demos = \"none\" | 0123456 | 1 | 1 |",
+        "needle-pick/dex (settings 2) | dex | recorded | 4 | f32 | ssil.k_neighbours = 7 |",
+        "peg-transfer/ac-ssil-k10 | ac-ssil | recorded | 4 | f32 | ssil.k_neighbours = 10 |",
+        "peg-transfer/base-ac | base-ac | recorded | 4 | f32 | — | 0123456 | 1 | 0 (in progress: s1 at 100000) | — |",
+    ] {
+        assert!(md.contains(line), "expected {line:?} in\n{md}");
+    }
+    assert!(md.contains("broken/s1: config.toml is not a config of this version"), "{md}");
+    for fig in ["curves-table1.svg", "fig4.svg", "fig5.svg"] {
+        let svg = std::fs::read_to_string(a.join(fig)).unwrap();
+        assert!(svg.starts_with("<svg") && md.contains(&format!("]({fig})")), "{fig}");
+    }
+    assert!(std::fs::read_to_string(a.join("fig5.svg")).unwrap().contains("K = 10 (1)"), "the K panel names K = 10");
+
+    // The same runs give the same bytes.
+    assert!(report(&[&runs], &b).status.success());
+    for f in ["report.md", "curves-table1.svg", "fig4.svg", "fig5.svg"] {
+        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f}");
+    }
+
+    let o = report(&[&root.join("nowhere")], &root.join("c"));
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is not a folder"));
+    let _ = std::fs::remove_dir_all(&root);
+}
