@@ -107,10 +107,16 @@ impl Cell {
         format!("{}/{method}/s{}", self.task, self.seed)
     }
 
-    fn log_path(&self) -> PathBuf {
+    /// `<dir>.<ext>`, beside the run folder: its log and its lock.
+    fn beside(&self, ext: &str) -> PathBuf {
         let mut name = self.dir.as_os_str().to_owned();
-        name.push(".log");
+        name.push(".");
+        name.push(ext);
         PathBuf::from(name)
+    }
+
+    fn log_path(&self) -> PathBuf {
+        self.beside("log")
     }
 }
 
@@ -282,8 +288,38 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     run_local(&args, &grid)
 }
 
+/// Held while a process trains a cell (`<dir>.lock`, flock): a second sweep of the same grid
+/// (a resubmitted array, a local sweep beside a cluster's) refuses the cell instead of writing
+/// its folder twice. The kernel drops it when the process dies, however it dies.
+struct CellLock(#[allow(dead_code)] std::fs::File);
+
+/// The cell's lock, or None while another process holds it.
+fn lock_cell(cell: &Cell) -> anyhow::Result<Option<CellLock>> {
+    let path = cell.beside("lock");
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    }
+    let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        use std::os::fd::AsRawFd;
+        // SAFETY: flock on a descriptor we own.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let err = std::io::Error::last_os_error();
+            if err.kind() == std::io::ErrorKind::WouldBlock {
+                return Ok(None);
+            }
+            return Err(err).with_context(|| format!("locking {}", path.display()));
+        }
+    }
+    Ok(Some(CellLock(file)))
+}
+
 /// Runs one cell in this process: skips it if finished, resumes it, or starts it.
 fn run_cell(cell: &Cell) -> anyhow::Result<()> {
+    let Some(_lock) = lock_cell(cell)? else {
+        bail!("{} is being trained by another process (it holds {}.lock)", cell.dir.display(), cell.dir.display());
+    };
     match run_state(cell)? {
         RunState::Finished => {
             eprintln!("{}: finished, skipped", cell.dir.display());
@@ -311,16 +347,22 @@ fn print_status(grid_path: &Path, grid: &Grid) -> anyhow::Result<()> {
     let width = grid.cells.iter().map(|c| c.name().len()).max().unwrap_or(0);
     for (i, cell) in grid.cells.iter().enumerate() {
         let steps = cell.config.train.steps;
-        let (k, what) = match run_state(cell)? {
+        let state = run_state(cell)?;
+        // A held lock means a process is training it now; --status takes the lock for a moment
+        // only where the folder has a lock file already.
+        let running = state != RunState::Finished && cell.beside("lock").exists() && lock_cell(cell)?.is_none();
+        let (k, what) = match state {
             RunState::Finished => (0, format!("finished      {steps}/{steps}")),
+            RunState::Interrupted { step } if running => (1, format!("running       {step}/{steps}")),
             RunState::Interrupted { step } => (1, format!("interrupted   {step}/{steps} (resumes from its checkpoint)")),
+            RunState::Unstarted { .. } if running => (1, format!("running       0/{steps}")),
             RunState::Unstarted { .. } => (2, format!("not started   0/{steps}")),
         };
         counts[k] += 1;
         lines.push(format!("{i:>4}  {:<width$}  {what}", cell.name()));
     }
     println!(
-        "grid {}: {} runs under {}: {} finished, {} interrupted, {} not started",
+        "grid {}: {} runs under {}: {} finished, {} running or interrupted, {} not started",
         grid_path.display(),
         grid.cells.len(),
         grid.out.display(),
@@ -424,6 +466,9 @@ fn run_local(args: &SweepArgs, grid: &Grid) -> anyhow::Result<()> {
         if done[i] { cell.config.train.steps } else { last_step(&cell.dir).unwrap_or(0).min(cell.config.train.steps) }
     };
     let mut done: Vec<bool> = states.iter().map(|s| *s == RunState::Finished).collect();
+    // The ETA counts only this sweep's steps, not the ones finished or checkpointed before.
+    bar.set_position((0..grid.cells.len()).map(|i| progress(i, &done)).sum());
+    bar.reset_eta();
     let mut running: Vec<Running> = Vec::new();
     let mut free_slots: Vec<usize> = (0..jobs).rev().collect();
     let mut failed: Vec<usize> = Vec::new();

@@ -98,6 +98,14 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
         assert!(started.elapsed() < Duration::from_secs(600), "no checkpoint within 600 s");
         std::thread::sleep(Duration::from_millis(20));
     }
+    // The run caught mid-way has about half its steps to go: while its worker holds the lock,
+    // a second process is refused the cell, and --status reads it as running.
+    let busy = CELLS.iter().position(|c| local.join(c).join("checkpoint.safetensors").exists() && !local.join(c).join("policy.safetensors").exists()).unwrap();
+    let twice = sweep(&smoke_grid(), &local, &["--index", &busy.to_string()]);
+    assert_eq!(twice.status.code(), Some(2), "{}", text(&twice));
+    assert!(text(&twice).contains("is being trained by another process"), "{}", text(&twice));
+    let status = text(&sweep(&smoke_grid(), &local, &["--status"]));
+    assert!(status.lines().any(|l| l.contains(CELLS[busy]) && l.contains(" running ")), "{status}");
     assert!(Command::new("kill").args(["-9", "--"]).arg(format!("-{}", child.id())).status().unwrap().success());
     child.wait().unwrap();
 
@@ -110,7 +118,7 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
     let o = sweep(&smoke_grid(), &local, &["--jobs", "2"]);
     assert!(o.status.success(), "the grid continues: {}", text(&o));
     let status = text(&sweep(&smoke_grid(), &local, &["--status"]));
-    assert!(status.contains("8 finished, 0 interrupted, 0 not started"), "{status}");
+    assert!(status.contains("8 finished, 0 running or interrupted, 0 not started"), "{status}");
     let again = sweep(&smoke_grid(), &local, &[]);
     assert!(again.status.success() && text(&again).contains("every run is finished"), "{}", text(&again));
 
