@@ -42,6 +42,9 @@ const BASE_AC_PAPER: [Option<f64>; 4] = [None, None, Some(0.81), Some(0.02)];
 /// Settings that choose how, not what, is computed: the k-NN search (both are exact).
 const HOW_ONLY: [&str; 1] = ["ssil.knn"];
 
+/// The scene version of a run from before run.json recorded it.
+const UNKNOWN_SCENE: &str = "—";
+
 /// Bootstrap resamples and their fixed seed, so the report's bytes repeat.
 const BOOTSTRAP_REPS: usize = 2000;
 const BOOTSTRAP_SEED: u64 = 0xac55_11;
@@ -50,7 +53,7 @@ struct Run {
     dir: PathBuf,
     seed: u64,
     revision: String,
-    /// run.json's scene_version ("—" for runs from before it was recorded).
+    /// run.json's scene_version (`UNKNOWN_SCENE` for runs from before it was recorded).
     scene: String,
     /// (step, eval success) of every evaluation.
     curve: Vec<(u64, f64)>,
@@ -165,7 +168,7 @@ fn read_run(dir: &Path) -> anyhow::Result<(Config, PathBuf, Run)> {
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .unwrap_or_default();
     let revision = run_json["git_revision"].as_str().map_or_else(|| "unknown".to_string(), |r| r.chars().take(7).collect());
-    let scene = run_json["scene_version"].as_u64().map_or_else(|| "—".to_string(), |v| v.to_string());
+    let scene = run_json["scene_version"].as_u64().map_or_else(|| UNKNOWN_SCENE.to_string(), |v| v.to_string());
     let metrics = std::fs::read_to_string(dir.join("metrics.csv"))?;
     let mut lines = metrics.lines();
     let header: Vec<&str> = lines.next().context("metrics.csv is empty")?.split(',').collect();
@@ -208,19 +211,34 @@ fn flat(config: &Config) -> anyhow::Result<BTreeMap<String, String>> {
     Ok(out)
 }
 
-/// Cells keyed by task, folder, scene version and config (seed aside); a folder holding runs
-/// of several configs gives one cell each, with a numbered suffix: nothing of different
-/// settings is pooled, nor runs of different folders.
+/// Cells keyed by task, folder and config (seed aside), and by scene version where two runs
+/// record different ones (a run from before run.json recorded it joins its folder's cell); a
+/// folder holding runs of several configs gives one cell each, with a numbered suffix: nothing
+/// of different settings is pooled, nor runs of different folders.
 fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
-    let mut by_key: BTreeMap<(usize, PathBuf, String, String), (Config, Vec<Run>)> = BTreeMap::new();
+    let mut known_scenes: BTreeMap<(PathBuf, String), std::collections::BTreeSet<String>> = BTreeMap::new();
+    let mut keyed = Vec::new();
     for (config, folder, run) in runs {
+        let fingerprint = toml::to_string(&Config { seed: 0, ..config.clone() })?;
+        if run.scene != UNKNOWN_SCENE {
+            known_scenes.entry((folder.clone(), fingerprint.clone())).or_default().insert(run.scene.clone());
+        }
+        keyed.push((config, folder, fingerprint, run));
+    }
+    let mut by_key: BTreeMap<(usize, PathBuf, String, String), (Config, Vec<Run>)> = BTreeMap::new();
+    for (config, folder, fingerprint, run) in keyed {
         let task_rank = Task::ALL.iter().position(|t| *t == config.task).unwrap_or(0);
-        let key = (task_rank, folder, run.scene.clone(), toml::to_string(&Config { seed: 0, ..config.clone() })?);
-        by_key.entry(key).or_insert_with(|| (config, Vec::new())).1.push(run);
+        let scenes = known_scenes.get(&(folder.clone(), fingerprint.clone()));
+        let scene_key = if scenes.is_some_and(|s| s.len() > 1) { run.scene.clone() } else { String::new() };
+        by_key.entry((task_rank, folder, fingerprint, scene_key)).or_insert_with(|| (config, Vec::new())).1.push(run);
     }
     let mut cells = Vec::new();
     let mut seen: BTreeMap<PathBuf, usize> = BTreeMap::new();
-    for ((_, folder, scene, _), (config, mut runs)) in by_key {
+    for ((_, folder, _, _), (config, mut runs)) in by_key {
+        let mut scenes: Vec<String> = runs.iter().map(|r| r.scene.clone()).collect();
+        scenes.sort();
+        scenes.dedup();
+        let scene = scenes.join(", ");
         runs.sort_by_key(|r| (r.seed, r.dir.clone()));
         let n = seen.entry(folder.clone()).or_insert(0);
         *n += 1;

@@ -78,6 +78,9 @@ struct BlockFile {
     #[serde(default)]
     variants: Vec<String>,
     steps: Option<u64>,
+    /// Overrides of this block's runs, after the grid's `settings`.
+    #[serde(default)]
+    settings: toml::Table,
 }
 
 /// One run of a grid.
@@ -86,7 +89,7 @@ pub struct Cell {
     pub method: Method,
     pub seed: u64,
     pub variant: Option<String>,
-    /// `--set` assignments: the grid's settings, then the variant's.
+    /// `--set` assignments: the grid's settings, the block's, then the variant's.
     pub sets: Vec<String>,
     pub dir: PathBuf,
     /// The config this run trains with.
@@ -144,13 +147,15 @@ impl Grid {
         let mut seen = BTreeMap::new();
         for (b, block) in file.cells.iter().enumerate() {
             let block_variants = if block.variants.is_empty() { vec![String::new()] } else { block.variants.clone() };
+            let mut block_settings = settings.clone();
+            block_settings.extend(assignments(&block.settings, "")?);
             for task in &block.tasks {
                 let task: Task = task.parse().with_context(|| format!("grid {}, cells[{b}]", path.display()))?;
                 for method in &block.methods {
                     let method: Method =
                         method.parse().map_err(|e: String| anyhow::anyhow!(e)).with_context(|| format!("grid {}, cells[{b}]", path.display()))?;
                     for variant in &block_variants {
-                        let mut sets = settings.clone();
+                        let mut sets = block_settings.clone();
                         let variant = if variant.is_empty() {
                             None
                         } else {
