@@ -466,13 +466,20 @@ fn run_local(args: &SweepArgs, grid: &Grid) -> anyhow::Result<()> {
         ProgressStyle::with_template("sweep [{bar:30}] {pos}/{len} steps {msg} ETA {eta}").expect("valid template").progress_chars("=> "),
     );
     let say = |msg: String| if tty { bar.println(msg) } else { eprintln!("{msg}") };
-    let progress = |i: usize, done: &[bool]| -> u64 {
-        let cell = &grid.cells[i];
-        if done[i] { cell.config.train.steps } else { last_step(&cell.dir).unwrap_or(0).min(cell.config.train.steps) }
-    };
+    let steps_of = |i: usize| grid.cells[i].config.train.steps;
+    let step_now = |i: usize| last_step(&grid.cells[i].dir).unwrap_or(0).min(steps_of(i));
+    // Steps of each run: read once here, then only for the runs that move (finished ones jump
+    // to their total, running ones are re-read each poll).
+    let mut progress: Vec<u64> = (0..grid.cells.len())
+        .map(|i| match states[i] {
+            RunState::Finished => steps_of(i),
+            RunState::Interrupted { step } => step.min(steps_of(i)),
+            RunState::Unstarted { .. } => 0,
+        })
+        .collect();
     let mut done: Vec<bool> = states.iter().map(|s| *s == RunState::Finished).collect();
     // The ETA counts only this sweep's steps, not the ones finished or checkpointed before.
-    bar.set_position((0..grid.cells.len()).map(|i| progress(i, &done)).sum());
+    bar.set_position(progress.iter().sum());
     bar.reset_eta();
     let mut running: Vec<Running> = Vec::new();
     let mut free_slots: Vec<usize> = (0..jobs).rev().collect();
@@ -521,7 +528,13 @@ fn run_local(args: &SweepArgs, grid: &Grid) -> anyhow::Result<()> {
                 }
             }
         }
-        bar.set_position((0..grid.cells.len()).map(|i| progress(i, &done)).sum());
+        for r in &running {
+            progress[r.index] = step_now(r.index);
+        }
+        for i in (0..grid.cells.len()).filter(|&i| done[i]) {
+            progress[i] = steps_of(i);
+        }
+        bar.set_position(progress.iter().sum());
         bar.set_message(format!(
             "{} done, {} running, {} queued{}",
             done.iter().filter(|d| **d).count(),

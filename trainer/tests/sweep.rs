@@ -45,14 +45,8 @@ const CELLS: [&str; 8] = [
     "peg-transfer/ac-ssil/s2",
 ];
 
-/// metrics.csv without the wall-clock (perf/*) columns.
-fn metrics_without_clock(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    text.lines()
-        .map(|l| l.split(',').zip(&header).filter(|(_, h)| !h.starts_with("perf/")).map(|(v, _)| v).collect::<Vec<_>>().join(","))
-        .collect()
-}
+mod common;
+use common::metrics_without_clock;
 
 /// The one-node cluster, stopped by its pid files when the test ends, passed or not.
 struct Cluster {
@@ -70,6 +64,13 @@ impl Cluster {
         cluster.conf = conf.expect("cluster.sh prints SLURM_CONF");
         cluster
     }
+}
+
+/// `acssil sweep --slurm` of the smoke grid into `out`, on `cluster`.
+fn submit_to(out: &Path, cluster: &Cluster) -> Output {
+    let mut c = Command::new(BIN);
+    c.arg("sweep").arg("--grid").arg(smoke_grid()).arg("--out").arg(out).arg("--slurm").env("SLURM_CONF", &cluster.conf);
+    c.output().unwrap()
 }
 
 impl Drop for Cluster {
@@ -139,16 +140,7 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
     for line in ["#SBATCH --array=0-7%2", "#SBATCH --cpus-per-task=1", "--index \"$SLURM_ARRAY_TASK_ID\""] {
         assert!(script.contains(line), "the script has {line:?}: {script}");
     }
-    let submit = Command::new(BIN)
-        .arg("sweep")
-        .arg("--grid")
-        .arg(smoke_grid())
-        .arg("--out")
-        .arg(&on_slurm)
-        .arg("--slurm")
-        .env("SLURM_CONF", &cluster.conf)
-        .output()
-        .unwrap();
+    let submit = submit_to(&on_slurm, &cluster);
     assert!(submit.status.success(), "{}", text(&submit));
     let job = String::from_utf8_lossy(&submit.stdout).trim().to_string();
     assert!(job.parse::<u64>().is_ok(), "sbatch's job id on stdout: {job:?}");
@@ -169,16 +161,7 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
     }
     let logs = std::fs::read_dir(on_slurm.join("slurm/logs")).unwrap().count();
     assert_eq!(logs, 8, "one log per array task");
-    let resubmit = Command::new(BIN)
-        .arg("sweep")
-        .arg("--grid")
-        .arg(smoke_grid())
-        .arg("--out")
-        .arg(&on_slurm)
-        .arg("--slurm")
-        .env("SLURM_CONF", &cluster.conf)
-        .output()
-        .unwrap();
+    let resubmit = submit_to(&on_slurm, &cluster);
     assert!(resubmit.status.success() && text(&resubmit).contains("nothing to submit"), "{}", text(&resubmit));
     drop(cluster);
     let _ = std::fs::remove_dir_all(&root);

@@ -31,21 +31,8 @@ fn train_with(dir: &Path, steps: &str, method: &str, extra: &[&str]) -> std::pro
     acssil(&args)
 }
 
-/// metrics.csv without the wall-clock (perf/*) columns.
-fn metrics_without_clock(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    text.lines()
-        .map(|l| {
-            l.split(',')
-                .zip(&header)
-                .filter(|(_, h)| !h.starts_with("perf/"))
-                .map(|(v, _)| v)
-                .collect::<Vec<_>>()
-                .join(",")
-        })
-        .collect()
-}
+mod common;
+use common::metrics_without_clock;
 
 #[test]
 fn same_seed_same_metrics_and_exact_resume() {
