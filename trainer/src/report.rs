@@ -361,10 +361,9 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         md,
         "Over the Table I cells above: the interquartile mean of every finished run's success, pooled over the tasks \
          the method has runs on, with a 95% stratified bootstrap interval ({BOOTSTRAP_REPS} resamples of each task's \
-         runs, seed {BOOTSTRAP_SEED:#x}); and the probability that AC-SSIL beats each method (per task, the share of \
+         runs, seeded {BOOTSTRAP_SEED:#x} xor the method's index so that each row depends on its own runs only); and the probability that AC-SSIL beats each method (per task, the share of \
          run pairs AC-SSIL wins, ties half, averaged over the tasks both have runs on), with its interval.\n"
     );
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
     let _ = writeln!(md, "| method | tasks | runs | IQM | 95% CI | P(AC-SSIL > method) | 95% CI |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|");
     let finals_of = |m: Method| -> Vec<(Task, Vec<f64>)> {
@@ -376,6 +375,8 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         if per_task.is_empty() {
             continue;
         }
+        // A stream of its own per method, so that a row's interval depends on its runs alone.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED ^ Method::ALL.iter().position(|x| x == m).unwrap_or(0) as u64);
         let strata: Vec<Vec<f64>> = per_task.iter().map(|(_, v)| v.clone()).collect();
         let pooled_iqm = |s: &[Vec<f64>]| iqm(&s.concat());
         let (lo, hi) = bootstrap_ci(&strata, pooled_iqm, &mut rng);
