@@ -11,8 +11,17 @@ fn main() {
     let revision = match git(&["rev-parse", "HEAD"]) {
         Some(rev) => {
             // Uncommitted changes to tracked files under the crates that build the binary.
-            let dirty = git(&["status", "--porcelain", "--untracked-files=no", "--", "../core", "../trainer", "../Cargo.toml", "../Cargo.lock"])
-                .is_some_and(|s| !s.is_empty());
+            let dirty = git(&[
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                "../core",
+                "../trainer",
+                "../Cargo.toml",
+                "../Cargo.lock",
+            ])
+            .is_some_and(|s| !s.is_empty());
             format!("{rev}{}", if dirty { "-dirty" } else { "" })
         }
         None => "unknown".into(),

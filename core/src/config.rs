@@ -103,13 +103,10 @@ impl Method {
 impl core::str::FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Method::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| {
-                let names: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
-                format!("unknown method '{s}'; valid methods: {}", names.join(", "))
-            })
+        Method::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+            format!("unknown method '{s}'; valid methods: {}", names.join(", "))
+        })
     }
 }
 
@@ -389,7 +386,13 @@ pub struct ReplayConfig {
 
 impl Default for ReplayConfig {
     fn default() -> Self {
-        ReplayConfig { capacity: 100_000, her_future_p: 0.8, demos: DemoReplay::Recorded, keep_demos: false, retired: () }
+        ReplayConfig {
+            capacity: 100_000,
+            her_future_p: 0.8,
+            demos: DemoReplay::Recorded,
+            keep_demos: false,
+            retired: (),
+        }
     }
 }
 

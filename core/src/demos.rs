@@ -78,7 +78,10 @@ impl DemoSet {
     /// The first `n` episodes (`train.demo_episodes`); `n` at most the episodes held.
     pub fn first_episodes(mut self, n: usize) -> DemoSet {
         let n = n.min(self.episodes);
-        for rows in [&mut self.observation, &mut self.achieved_goal, &mut self.desired_goal].into_iter().chain(self.action.as_mut()) {
+        for rows in [&mut self.observation, &mut self.achieved_goal, &mut self.desired_goal]
+            .into_iter()
+            .chain(self.action.as_mut())
+        {
             keep_episodes(rows, self.episodes, n);
         }
         self.episodes = n;
@@ -111,7 +114,10 @@ pub enum LearnerDemos {
 impl LearnerDemos {
     /// The part of `set` that `method` may read: nothing, the state-only view, or the set
     /// with its actions (refused when it has none).
-    pub fn for_method(method: crate::config::Method, set: DemoSet) -> Result<LearnerDemos, crate::learn::error::LearnError> {
+    pub fn for_method(
+        method: crate::config::Method,
+        set: DemoSet,
+    ) -> Result<LearnerDemos, crate::learn::error::LearnError> {
         use crate::config::Guidance;
         match method.guidance() {
             Guidance::None => Ok(LearnerDemos::None),

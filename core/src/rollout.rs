@@ -122,7 +122,13 @@ pub fn fixture_digests() -> Vec<RolloutDigest> {
 /// the policy's own time is left out. `now()` is the caller's clock in seconds (`Instant`
 /// natively, `performance.now()` in the browser), so `acssil bench env` and the wasm
 /// benchmark time the same loop.
-pub fn time_episodes(task: Task, policy: DigestPolicy, episodes: usize, seed: u64, now: &dyn Fn() -> f64) -> (f64, f64, usize) {
+pub fn time_episodes(
+    task: Task,
+    policy: DigestPolicy,
+    episodes: usize,
+    seed: u64,
+    now: &dyn Fn() -> f64,
+) -> (f64, f64, usize) {
     let mut env = Env::new(task);
     let mut seeds = stream(seed, Stream::Env);
     let mut noise = stream(seed, Stream::Actions);

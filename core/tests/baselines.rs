@@ -11,7 +11,9 @@ use acssil_core::env::{Task, GOAL_DIM, MAX_STEPS};
 use acssil_core::learn::ddpg::Ddpg;
 use acssil_core::learn::labels::TransitionDistances;
 use acssil_core::learn::learner::Learner;
-use acssil_core::learn::losses::{action_distance, critic_target_penalised, demo_actor_loss, q_filter, softmin_propagate};
+use acssil_core::learn::losses::{
+    action_distance, critic_target_penalised, demo_actor_loss, q_filter, softmin_propagate,
+};
 use acssil_core::learn::norm::Normalizer;
 use acssil_core::learn::trainer::Trainer;
 use acssil_core::seed::Rng32;
@@ -40,7 +42,8 @@ fn demo_actor_loss_worked_numbers() {
     assert!(close(l.ssil_distance.unwrap().to_scalar::<f32>().unwrap(), 0.25));
     // DDPGBC, the filter dropping row 0 (the only row with a distance): 3.25.
     let m = t2(&[&[0.0], &[1.0]]);
-    let l = demo_actor_loss(&q, &pi, &demo, Some(&m), 5.0, 1.0, acssil_core::config::ActionDistance::SquaredMean).unwrap();
+    let l =
+        demo_actor_loss(&q, &pi, &demo, Some(&m), 5.0, 1.0, acssil_core::config::ActionDistance::SquaredMean).unwrap();
     assert!(close(l.total.to_scalar::<f32>().unwrap(), 3.25));
     assert!(close(l.q_mean.to_scalar::<f32>().unwrap(), -3.0));
 }
@@ -144,10 +147,11 @@ fn each_method_reads_only_what_its_guidance_allows() {
                 assert!(matches!(view, LearnerDemos::Actions(_)), "{method}");
                 let err = LearnerDemos::for_method(method, state_only.clone()).unwrap_err().to_string();
                 assert!(err.contains(method.name()) && err.contains("state-only"), "{err}");
-                let err = Learner::new(&small_config(task, method), LearnerDemos::States(set.clone().into_state_only()))
-                    .err()
-                    .unwrap()
-                    .to_string();
+                let err =
+                    Learner::new(&small_config(task, method), LearnerDemos::States(set.clone().into_state_only()))
+                        .err()
+                        .unwrap()
+                        .to_string();
                 assert!(err.contains("demonstrated actions"), "{err}");
             }
         }
@@ -196,7 +200,8 @@ fn col_pretraining_clones_the_demo_actions() {
     assert!(after < 0.25 * before, "BC gap {before} -> {after} (last batch loss {last})");
     assert_eq!(learner.actor_target.to_vecs().unwrap(), learner.actor.to_vecs().unwrap(), "target copied");
     // Nothing to pre-train for the others.
-    let mut ddpgbc = Ddpg::new(&small_config(task, Method::Ddpgbc), LearnerDemos::for_method(Method::Ddpgbc, set).unwrap()).unwrap();
+    let mut ddpgbc =
+        Ddpg::new(&small_config(task, Method::Ddpgbc), LearnerDemos::for_method(Method::Ddpgbc, set).unwrap()).unwrap();
     assert_eq!(ddpgbc.before_first_update(&mut Rng32::from_seed(5), 0).unwrap(), None);
 }
 

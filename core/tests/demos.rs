@@ -67,7 +67,10 @@ fn metadata_names_format_task_layout_seed_and_scene() {
     assert_eq!(md["observation_layout"].split(',').count(), 19);
 }
 
-fn rebuilt(set: &DemoSet, edit: impl Fn(&mut Vec<(String, Vec<usize>, Vec<f32>)>, &mut Vec<(String, String)>)) -> Vec<u8> {
+fn rebuilt(
+    set: &DemoSet,
+    edit: impl Fn(&mut Vec<(String, Vec<usize>, Vec<f32>)>, &mut Vec<(String, String)>),
+) -> Vec<u8> {
     let bytes = to_bytes(set).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
@@ -125,13 +128,18 @@ fn refuses_other_tasks_shapes_nans_and_foreign_files() {
 
     let foreign = rebuilt(&set, |_, m| m.retain(|(k, _)| k != "format"));
     assert!(matches!(load_state_demos(&foreign, Task::NeedlePick), Err(DemoFileError::ForeignFormat { found: None })));
-    let future = rebuilt(&set, |_, m| m.iter_mut().filter(|(k, _)| k == "format_version").for_each(|(_, v)| *v = "9".into()));
+    let future =
+        rebuilt(&set, |_, m| m.iter_mut().filter(|(k, _)| k == "format_version").for_each(|(_, v)| *v = "9".into()));
     assert!(matches!(load_state_demos(&future, Task::NeedlePick), Err(DemoFileError::Version { .. })));
-    let old_scene = rebuilt(&set, |_, m| m.iter_mut().filter(|(k, _)| k == "scene_version").for_each(|(_, v)| *v = "0".into()));
+    let old_scene =
+        rebuilt(&set, |_, m| m.iter_mut().filter(|(k, _)| k == "scene_version").for_each(|(_, v)| *v = "0".into()));
     assert!(matches!(load_state_demos(&old_scene, Task::NeedlePick), Err(DemoFileError::SceneVersion { .. })));
 
     assert!(matches!(load_state_demos(b"not a file", Task::NeedlePick), Err(DemoFileError::NotSafetensors(_))));
-    assert!(matches!(load_state_demos(&good[..good.len() / 2], Task::NeedlePick), Err(DemoFileError::NotSafetensors(_))));
+    assert!(matches!(
+        load_state_demos(&good[..good.len() / 2], Task::NeedlePick),
+        Err(DemoFileError::NotSafetensors(_))
+    ));
     assert!(matches!(load_state_demos(&[], Task::NeedlePick), Err(DemoFileError::NotSafetensors(_))));
 }
 

@@ -2,9 +2,7 @@
 
 use acssil_core::env::expert::Expert;
 use acssil_core::env::gripper::{JAW_CLOSED, JAW_OPEN, TIP_OFFSET};
-use acssil_core::env::{
-    compute_reward, is_success, pybullet_euler, Env, EnvError, GoalObs, Task, MAX_STEPS,
-};
+use acssil_core::env::{compute_reward, is_success, pybullet_euler, Env, EnvError, GoalObs, Task, MAX_STEPS};
 use glam::{Quat, Vec3};
 
 fn run_expert(env: &mut Env, seed: u64) -> (Vec<GoalObs>, bool) {
@@ -50,14 +48,8 @@ fn bad_actions_are_errors_not_panics() {
     env.reset(1);
     assert!(matches!(env.step(&[0.0; 4]), Err(EnvError::ActionLength { expected: 5, got: 4, .. })));
     assert!(matches!(env.step(&[0.0; 10]), Err(EnvError::ActionLength { .. })));
-    assert!(matches!(
-        env.step(&[0.0, 0.0, f32::NAN, 0.0, 0.0]),
-        Err(EnvError::ActionNotFinite { index: 2, .. })
-    ));
-    assert!(matches!(
-        env.step(&[f32::INFINITY, 0.0, 0.0, 0.0, 0.0]),
-        Err(EnvError::ActionNotFinite { index: 0, .. })
-    ));
+    assert!(matches!(env.step(&[0.0, 0.0, f32::NAN, 0.0, 0.0]), Err(EnvError::ActionNotFinite { index: 2, .. })));
+    assert!(matches!(env.step(&[f32::INFINITY, 0.0, 0.0, 0.0, 0.0]), Err(EnvError::ActionNotFinite { index: 0, .. })));
     // Rejected actions did not advance the episode.
     assert_eq!(env.t(), 0);
     for _ in 0..MAX_STEPS {
@@ -168,7 +160,12 @@ fn gauze_ignores_yaw_and_regrasp_uses_pitch() {
     // PSM2 starts at the pitch -90° singularity, where PyBullet reports roll 0, yaw 4.7124.
     assert!((o0[11] + core::f32::consts::FRAC_PI_2).abs() < 1e-5);
     assert!((o0[12] - 4.712389).abs() < 1e-4, "singular yaw {}", o0[12]);
-    assert!((o1[11] - o0[11] - 15f32.to_radians()).abs() < 1e-4, "PSM2 pitch +15°: {:?} -> {:?}", &o0[7..14], &o1[7..14]);
+    assert!(
+        (o1[11] - o0[11] - 15f32.to_radians()).abs() < 1e-4,
+        "PSM2 pitch +15°: {:?} -> {:?}",
+        &o0[7..14],
+        &o1[7..14]
+    );
     // PSM2's jaw opens on its first command; PSM1 keeps holding.
     assert!((o1[13] - JAW_OPEN).abs() < 1e-5);
     assert_eq!(env.scene().unwrap().held_by(), Some(0));

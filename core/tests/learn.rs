@@ -186,7 +186,12 @@ fn kept_demos_survive_a_full_buffer() {
         assert_eq!((t.replay.size, t.replay.stored), (5, 15));
         let a = Task::NeedlePick.act_dim();
         let demo_actions = &set.action.as_ref().unwrap()[..];
-        (0..3).filter(|&e| t.replay.actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a] == demo_actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a]).count()
+        (0..3)
+            .filter(|&e| {
+                t.replay.actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a]
+                    == demo_actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a]
+            })
+            .count()
     };
     assert_eq!(run(true), 3, "every demo episode kept");
     assert!(run(false) < 3, "DEX's rule replaces demo episodes too");

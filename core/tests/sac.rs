@@ -135,7 +135,10 @@ fn awac_offline_phase_moves_the_actor_towards_the_demos() {
         for e in 0..3 {
             for t in 0..MAX_STEPS {
                 let row = e * (MAX_STEPS + 1) + t;
-                let act = policy.act(&set.observation[row * o..(row + 1) * o], &set.desired_goal[row * GOAL_DIM..(row + 1) * GOAL_DIM]);
+                let act = policy.act(
+                    &set.observation[row * o..(row + 1) * o],
+                    &set.desired_goal[row * GOAL_DIM..(row + 1) * GOAL_DIM],
+                );
                 let demo = &set.action.as_ref().unwrap()[(e * MAX_STEPS + t) * a..(e * MAX_STEPS + t + 1) * a];
                 total += act.iter().zip(demo).map(|(x, y)| (x - y) * (x - y)).sum::<f32>() / a as f32;
             }

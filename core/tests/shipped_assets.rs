@@ -22,7 +22,8 @@ fn shipped_demos_load_and_are_reproducible() {
 #[test]
 fn shipped_policies_match_their_manifest() {
     let dir = format!("{}/../assets/policies", env!("CARGO_MANIFEST_DIR"));
-    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!("{dir}/manifest.json")).unwrap()).unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{dir}/manifest.json")).unwrap()).unwrap();
     let listed = manifest["policies"].as_object().expect("a 'policies' object");
     let mut files: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
@@ -41,7 +42,11 @@ fn shipped_policies_match_their_manifest() {
         // The success the manifest (and the results table) states on episodes training never
         // evaluated is what this build measures.
         let unseen = &entry["unseen_eval"];
-        assert_eq!(unseen["scene_version"], acssil_core::env::SCENE_VERSION, "{task}: re-measure it on this scene version");
+        assert_eq!(
+            unseen["scene_version"],
+            acssil_core::env::SCENE_VERSION,
+            "{task}: re-measure it on this scene version"
+        );
         let (episodes, seed) = (unseen["episodes"].as_u64().unwrap() as usize, unseen["seed"].as_u64().unwrap());
         assert_ne!(seed, policy.info.seed, "{task}: the unseen seed must differ from the run's");
         let (rate, _) = acssil_core::learn::eval::evaluate(&policy, episodes, seed).unwrap();

@@ -37,7 +37,6 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     }
 }
 
-
 fn env_bench(args: EnvBenchArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {
         anyhow::bail!("--episodes must be at least 1");
@@ -88,7 +87,11 @@ pub struct UpdateBenchArgs {
 
 /// A trainer with a full-ish replay (random episodes) and the shipped demos, ready to update,
 /// and the number of gradient iterations its config runs per episode.
-fn bench_trainer(task: Task, method: acssil_core::config::Method, set: &[String]) -> anyhow::Result<(acssil_core::learn::trainer::Trainer, usize)> {
+fn bench_trainer(
+    task: Task,
+    method: acssil_core::config::Method,
+    set: &[String],
+) -> anyhow::Result<(acssil_core::learn::trainer::Trainer, usize)> {
     let mut cfg = acssil_core::config::Config { task, method, ..Default::default() };
     for s in set {
         cfg = crate::train::apply_set(&cfg, s)?;
@@ -181,7 +184,11 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
             "bench": "knn", "task": args.task.name(), "queries": name, "keys": matcher.len(), "batch": 128, "k": 5,
             "kd_tree_ms": tree_ms, "brute_force_ms": brute_ms, "gemm_ms": gemm_ms, "speedup": brute_ms / tree_ms,
         });
-        if args.json { println!("{line}") } else { println!("k-NN per batch ({name}): kd-tree {tree_ms:.3} ms, brute force {brute_ms:.3} ms") }
+        if args.json {
+            println!("{line}")
+        } else {
+            println!("k-NN per batch ({name}): kd-tree {tree_ms:.3} ms, brute force {brute_ms:.3} ms")
+        }
     }
     Ok(())
 }

@@ -8,8 +8,8 @@ use acssil_core::config::Config;
 use acssil_core::demos::LearnerDemos;
 use acssil_core::io::write_f32_tensors;
 use acssil_core::learn::idm::IdmState;
-use acssil_core::learn::trainer::{Streams, Trainer};
 use acssil_core::learn::norm::Normalizer;
+use acssil_core::learn::trainer::{Streams, Trainer};
 use anyhow::Context;
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
@@ -51,7 +51,8 @@ pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()>
         named.push((name, var.as_tensor().flatten_all()?.to_vec1::<f32>()?));
     }
     let r = &t.replay;
-    for (name, v) in [("replay.obs", &r.obs), ("replay.ag", &r.ag), ("replay.g", &r.g), ("replay.actions", &r.actions)] {
+    for (name, v) in [("replay.obs", &r.obs), ("replay.ag", &r.ag), ("replay.g", &r.g), ("replay.actions", &r.actions)]
+    {
         named.push((name.to_string(), v.clone()));
     }
     let state = State {
@@ -111,7 +112,8 @@ pub fn load(
     demos: impl FnOnce(&Config) -> anyhow::Result<LearnerDemos>,
 ) -> anyhow::Result<(Trainer, usize)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("checkpoint {}: {e}", path.display()))?;
+    let (_, meta) =
+        SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("checkpoint {}: {e}", path.display()))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| anyhow::anyhow!("checkpoint {}: {e}", path.display()))?;
     let md = meta.metadata().clone().unwrap_or_default();
     if md.get("format").map(String::as_str) != Some(FORMAT) {

@@ -43,7 +43,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         Some("expert" | "random") => None,
         _ => {
             let bytes = std::fs::read(&args.policy).with_context(|| format!("reading {}", args.policy.display()))?;
-            Some(acssil_core::io::policy::from_bytes(&bytes, args.task).with_context(|| format!("policy {}", args.policy.display()))?)
+            Some(
+                acssil_core::io::policy::from_bytes(&bytes, args.task)
+                    .with_context(|| format!("policy {}", args.policy.display()))?,
+            )
         }
     };
     if !(args.noise.is_finite() && args.noise >= 0.0) {
@@ -59,7 +62,9 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         (None, _) => Driver::Random,
     };
     let mut trace = match &args.trace {
-        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?)),
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        )),
         None => None,
     };
     let mut write_error = None;

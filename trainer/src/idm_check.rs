@@ -49,21 +49,30 @@ fn check(args: &IdmCheckArgs) -> anyhow::Result<(acssil_core::env::Task, u64, Id
     }
     // The run's own demos are only needed to rebuild its learner; the model is what is checked.
     let run: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(args.run.join("run.json")).with_context(|| format!("{} is not a run folder", args.run.display()))?,
+        &std::fs::read_to_string(args.run.join("run.json"))
+            .with_context(|| format!("{} is not a run folder", args.run.display()))?,
     )?;
     let run_demos = run["demos"].as_str().map(PathBuf::from);
     let (trainer, _) = checkpoint::load(&path, |cfg| {
         if cfg.replay.demos != DemoReplay::Inferred {
-            bail!("{} was trained with replay.demos = \"{}\"; idm-check needs an \"inferred\" run", args.run.display(), cfg.replay.demos);
+            bail!(
+                "{} was trained with replay.demos = \"{}\"; idm-check needs an \"inferred\" run",
+                args.run.display(),
+                cfg.replay.demos
+            );
         }
         Ok(crate::train::run_demos(cfg, run_demos.as_deref())?.1)
     })?;
     let idm = trainer.idm.as_ref().context("the checkpoint holds no inverse-dynamics model")?;
     let task = trainer.cfg().task;
     let bytes = std::fs::read(&args.demos).with_context(|| format!("reading demos {}", args.demos.display()))?;
-    let set = acssil_core::io::demos::load_demo_set(&bytes, task).with_context(|| format!("demos {}", args.demos.display()))?;
+    let set = acssil_core::io::demos::load_demo_set(&bytes, task)
+        .with_context(|| format!("demos {}", args.demos.display()))?;
     if set.action.is_none() {
-        bail!("{} is state-only: idm-check compares against recorded actions, so it needs a demo file with them", args.demos.display());
+        bail!(
+            "{} is state-only: idm-check compares against recorded actions, so it needs a demo file with them",
+            args.demos.display()
+        );
     }
     Ok((task, trainer.env_steps, compare(idm, &set)?))
 }

@@ -97,8 +97,8 @@ fn die_quietly_on_closed_pipe() {
 /// `--method`'s parser: the names of `Method::ALL`, which clap lists in `--help` and in its
 /// refusal of any other name.
 pub fn method_parser() -> impl clap::builder::TypedValueParser<Value = acssil_core::config::Method> {
-    use clap::builder::TypedValueParser;
     use acssil_core::config::Method;
+    use clap::builder::TypedValueParser;
     clap::builder::PossibleValuesParser::new(Method::ALL.map(Method::name))
         .map(|name| name.parse::<Method>().expect("a name of Method::ALL"))
 }

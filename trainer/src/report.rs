@@ -63,7 +63,11 @@ struct Run {
 
 impl Run {
     fn final_success(&self) -> Option<f64> {
-        if self.finished { self.curve.last().map(|&(_, s)| s) } else { None }
+        if self.finished {
+            self.curve.last().map(|&(_, s)| s)
+        } else {
+            None
+        }
     }
 }
 
@@ -94,7 +98,9 @@ impl Cell {
 
     /// Only `key` (besides how-only settings) differs from the defaults.
     fn varies_only(&self, key: &str) -> bool {
-        self.settings.iter().all(|s| s.starts_with(&format!("{key} =")) || HOW_ONLY.iter().any(|k| s.starts_with(&format!("{k} ="))))
+        self.settings
+            .iter()
+            .all(|s| s.starts_with(&format!("{key} =")) || HOW_ONLY.iter().any(|k| s.starts_with(&format!("{k} ="))))
     }
 
     fn revisions(&self) -> String {
@@ -125,7 +131,10 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
         }
     }
     if runs.is_empty() {
-        bail!("no run folders (config.toml with metrics.csv) under {}", args.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "));
+        bail!(
+            "no run folders (config.toml with metrics.csv) under {}",
+            args.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
     }
     let cells = group(runs)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
@@ -167,12 +176,15 @@ fn read_run(dir: &Path) -> anyhow::Result<(Config, PathBuf, Run)> {
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .unwrap_or_default();
-    let revision = run_json["git_revision"].as_str().map_or_else(|| "unknown".to_string(), |r| r.chars().take(7).collect());
+    let revision =
+        run_json["git_revision"].as_str().map_or_else(|| "unknown".to_string(), |r| r.chars().take(7).collect());
     let scene = run_json["scene_version"].as_u64().map_or_else(|| UNKNOWN_SCENE.to_string(), |v| v.to_string());
     let metrics = std::fs::read_to_string(dir.join("metrics.csv"))?;
     let mut lines = metrics.lines();
     let header: Vec<&str> = lines.next().context("metrics.csv is empty")?.split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).with_context(|| format!("metrics.csv has no {name} column"));
+    let col = |name: &str| {
+        header.iter().position(|h| *h == name).with_context(|| format!("metrics.csv has no {name} column"))
+    };
     let (step_col, kind_col, success_col) = (col("step")?, col("kind")?, col("eval/success_rate")?);
     let mut curve = Vec::new();
     for (i, line) in lines.enumerate() {
@@ -186,7 +198,8 @@ fn read_run(dir: &Path) -> anyhow::Result<(Config, PathBuf, Run)> {
         };
         curve.push((step as u64, success));
     }
-    let finished = dir.join("policy.safetensors").is_file() && curve.last().is_some_and(|&(s, _)| s == config.train.steps);
+    let finished =
+        dir.join("policy.safetensors").is_file() && curve.last().is_some_and(|&(s, _)| s == config.train.steps);
     let group = dir.parent().map_or_else(|| dir.to_path_buf(), Path::to_path_buf);
     Ok((config.clone(), group, Run { dir: dir.to_path_buf(), seed: config.seed, revision, scene, curve, finished }))
 }
@@ -258,7 +271,9 @@ fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
 /// The paper-protocol cell of a task and method with the most finished runs (ties: first label).
 fn table_cell<'a>(cells: &'a [Cell], task: Task, method: Method) -> Option<&'a Cell> {
     let mut best: Option<&Cell> = None;
-    for c in cells.iter().filter(|c| c.task == task && c.method == method && c.is_paper_protocol() && !c.finals().is_empty()) {
+    for c in
+        cells.iter().filter(|c| c.task == task && c.method == method && c.is_paper_protocol() && !c.finals().is_empty())
+    {
         if best.is_none_or(|b| c.finals().len() > b.finals().len()) {
             best = Some(c);
         }
@@ -294,10 +309,15 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 
 /// A 95% interval of `statistic` over stratified bootstrap resamples: each stratum (a task's
 /// runs; for two methods, each method's runs of a task) resampled with replacement on its own.
-fn bootstrap_ci(strata: &[Vec<f64>], statistic: impl Fn(&[Vec<f64>]) -> f64, rng: &mut rand_chacha::ChaCha8Rng) -> (f64, f64) {
+fn bootstrap_ci(
+    strata: &[Vec<f64>],
+    statistic: impl Fn(&[Vec<f64>]) -> f64,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> (f64, f64) {
     let mut stats: Vec<f64> = (0..BOOTSTRAP_REPS)
         .map(|_| {
-            let sample: Vec<Vec<f64>> = strata.iter().map(|s| (0..s.len()).map(|_| s[rng.random_range(0..s.len())]).collect()).collect();
+            let sample: Vec<Vec<f64>> =
+                strata.iter().map(|s| (0..s.len()).map(|_| s[rng.random_range(0..s.len())]).collect()).collect();
             statistic(&sample)
         })
         .collect();
@@ -309,7 +329,20 @@ fn bootstrap_ci(strata: &[Vec<f64>], statistic: impl Fn(&[Vec<f64>]) -> f64, rng
 /// count half), averaged over tasks. `pairs[t] = (x's scores, y's scores)` of task t.
 pub fn probability_of_improvement(pairs: &[(Vec<f64>, Vec<f64>)]) -> f64 {
     let per_task = |(x, y): &(Vec<f64>, Vec<f64>)| {
-        let wins: f64 = x.iter().flat_map(|a| y.iter().map(move |b| if a > b { 1.0 } else if a == b { 0.5 } else { 0.0 })).sum();
+        let wins: f64 = x
+            .iter()
+            .flat_map(|a| {
+                y.iter().map(move |b| {
+                    if a > b {
+                        1.0
+                    } else if a == b {
+                        0.5
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .sum();
         wins / (x.len() * y.len()) as f64
     };
     pairs.iter().map(per_task).sum::<f64>() / pairs.len() as f64
@@ -349,7 +382,10 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
             let ours = table_cell(cells, *task, *m).map_or_else(|| "—".to_string(), |c| fmt_ms(&c.finals()));
             let paper = match m {
                 Method::BaseAc => BASE_AC_PAPER[t].map_or_else(|| "—".to_string(), |v| format!("{v:.2}")),
-                _ => TABLE_I.iter().find(|(pm, _)| pm == m).map_or_else(String::new, |(_, v)| format!("{:.2} ± {:.2}", v[t].0, v[t].1)),
+                _ => TABLE_I
+                    .iter()
+                    .find(|(pm, _)| pm == m)
+                    .map_or_else(String::new, |(_, v)| format!("{:.2} ± {:.2}", v[t].0, v[t].1)),
             };
             let _ = write!(row, " {ours} · paper {paper} |");
         }
@@ -376,7 +412,9 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
             continue;
         }
         // A stream of its own per method, so that a row's interval depends on its runs alone.
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED ^ Method::ALL.iter().position(|x| x == m).unwrap_or(0) as u64);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            BOOTSTRAP_SEED ^ Method::ALL.iter().position(|x| x == m).unwrap_or(0) as u64,
+        );
         let strata: Vec<Vec<f64>> = per_task.iter().map(|(_, v)| v.clone()).collect();
         let pooled_iqm = |s: &[Vec<f64>]| iqm(&s.concat());
         let (lo, hi) = bootstrap_ci(&strata, pooled_iqm, &mut rng);
@@ -394,7 +432,9 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
             row.push_str(" — | — |");
         } else {
             let strata: Vec<Vec<f64>> = pairs.iter().flat_map(|(x, y)| [x.clone(), y.clone()]).collect();
-            let poi = |s: &[Vec<f64>]| probability_of_improvement(&s.chunks(2).map(|p| (p[0].clone(), p[1].clone())).collect::<Vec<_>>());
+            let poi = |s: &[Vec<f64>]| {
+                probability_of_improvement(&s.chunks(2).map(|p| (p[0].clone(), p[1].clone())).collect::<Vec<_>>())
+            };
             let (lo, hi) = bootstrap_ci(&strata, poi, &mut rng);
             let tasks = if pairs.len() == 1 { "1 task".to_string() } else { format!("{} tasks", pairs.len()) };
             let _ = write!(row, " {:.3} ({tasks}) | [{lo:.3}, {hi:.3}] |", probability_of_improvement(&pairs));
@@ -474,14 +514,19 @@ fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, Stri
         Task::ALL
             .iter()
             .map(|&t| {
-                let s = methods.iter().filter_map(|&m| table_cell(cells, t, m).and_then(|c| series(m.to_string(), colour(m), c)));
+                let s = methods
+                    .iter()
+                    .filter_map(|&m| table_cell(cells, t, m).and_then(|c| series(m.to_string(), colour(m), c)));
                 (t.to_string(), s.collect())
             })
             .collect()
     };
     let table_methods: Vec<Method> = std::iter::once(Method::BaseAc).chain(TABLE_I.iter().map(|(m, _)| *m)).collect();
     let peg = |m: Method, key: &str| -> Vec<&Cell> {
-        cells.iter().filter(|c| c.task == Task::PegTransfer && c.method == m && c.varies_only(key) && !c.finals().is_empty()).collect()
+        cells
+            .iter()
+            .filter(|c| c.task == Task::PegTransfer && c.method == m && c.varies_only(key) && !c.finals().is_empty())
+            .collect()
     };
     // One series per value of `key` among AC-SSIL's PegTransfer cells that vary only it.
     let sensitivity = |key: &str, value: &dyn Fn(&Config) -> usize, name: &dyn Fn(usize) -> String| -> Vec<Series> {
@@ -505,7 +550,11 @@ fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, Stri
         .filter_map(|&m| table_cell(cells, Task::PegTransfer, m).and_then(|c| series(m.to_string(), colour(m), c)))
         .collect();
     let figures: [(&str, String, Panels); 3] = [
-        ("curves-table1.svg", "Learning curves of the Table I methods (mean over seeds, band ± 1 std)".into(), methods_panels(&table_methods)),
+        (
+            "curves-table1.svg",
+            "Learning curves of the Table I methods (mean over seeds, band ± 1 std)".into(),
+            methods_panels(&table_methods),
+        ),
         (
             "fig4.svg",
             "Fig. 4 analogue: Base AC, AC-BC, AC-STD and AC-SSIL (mean over seeds, band ± 1 std)".into(),
@@ -513,7 +562,8 @@ fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, Stri
         ),
         (
             "fig5.svg",
-            "Fig. 5 analogue on PegTransfer: (a) the ablation, (b) the number K of neighbours, (c) the demo amount".into(),
+            "Fig. 5 analogue on PegTransfer: (a) the ablation, (b) the number K of neighbours, (c) the demo amount"
+                .into(),
             vec![("(a) ablation".into(), ablation), ("(b) K".into(), k_series), ("(c) demos".into(), demo_series)],
         ),
     ];
@@ -573,7 +623,12 @@ fn draw(panels: &Panels) -> anyhow::Result<String> {
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
             }
             if !series.is_empty() {
-                chart.configure_series_labels().position(SeriesLabelPosition::LowerRight).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+                chart
+                    .configure_series_labels()
+                    .position(SeriesLabelPosition::LowerRight)
+                    .background_style(WHITE.mix(0.8))
+                    .border_style(BLACK)
+                    .draw()?;
             }
         }
         root.present()?;

@@ -98,7 +98,14 @@ pub struct Cell {
 
 impl Cell {
     fn train_args(&self) -> TrainArgs {
-        TrainArgs::fresh(self.task, self.method, self.seed, Some(self.config.train.steps), self.sets.clone(), self.dir.clone())
+        TrainArgs::fresh(
+            self.task,
+            self.method,
+            self.seed,
+            Some(self.config.train.steps),
+            self.sets.clone(),
+            self.dir.clone(),
+        )
     }
 
     /// `<task>/<method>[-<variant>]/s<seed>`, the folder under the output root.
@@ -152,8 +159,10 @@ impl Grid {
             for task in &block.tasks {
                 let task: Task = task.parse().with_context(|| format!("grid {}, cells[{b}]", path.display()))?;
                 for method in &block.methods {
-                    let method: Method =
-                        method.parse().map_err(|e: String| anyhow::anyhow!(e)).with_context(|| format!("grid {}, cells[{b}]", path.display()))?;
+                    let method: Method = method
+                        .parse()
+                        .map_err(|e: String| anyhow::anyhow!(e))
+                        .with_context(|| format!("grid {}, cells[{b}]", path.display()))?;
                     for variant in &block_variants {
                         let mut sets = block_settings.clone();
                         let variant = if variant.is_empty() {
@@ -171,14 +180,33 @@ impl Grid {
                         };
                         for &seed in &block.seeds {
                             let steps = block.steps.or(file.steps);
-                            let mut cell = Cell { task, method, seed, variant: variant.clone(), sets: sets.clone(), dir: PathBuf::new(), config: Config::default() };
+                            let mut cell = Cell {
+                                task,
+                                method,
+                                seed,
+                                variant: variant.clone(),
+                                sets: sets.clone(),
+                                dir: PathBuf::new(),
+                                config: Config::default(),
+                            };
                             cell.dir = out.join(cell.name());
-                            cell.config = train::resolve_config(&TrainArgs::fresh(task, method, seed, steps, sets.clone(), cell.dir.clone()))
-                                .with_context(|| format!("grid {}, run {}", path.display(), cell.name()))?;
+                            cell.config = train::resolve_config(&TrainArgs::fresh(
+                                task,
+                                method,
+                                seed,
+                                steps,
+                                sets.clone(),
+                                cell.dir.clone(),
+                            ))
+                            .with_context(|| format!("grid {}, run {}", path.display(), cell.name()))?;
                             if let Some(&other) = seen.get(&cell.dir) {
                                 let first: &Cell = &cells[other];
                                 if toml::to_string(&first.config)? != toml::to_string(&cell.config)? {
-                                    bail!("grid {}: run {} is listed twice with different settings", path.display(), cell.name());
+                                    bail!(
+                                        "grid {}: run {} is listed twice with different settings",
+                                        path.display(),
+                                        cell.name()
+                                    );
                                 }
                                 continue;
                             }
@@ -232,7 +260,8 @@ pub fn run_state(cell: &Cell) -> anyhow::Result<RunState> {
         let text = std::fs::read_to_string(&config).with_context(|| format!("reading {}", config.display()))?;
         // Read as a config of this version, so that a key added since (at its default) is
         // no difference.
-        let held: Config = toml::from_str(&text).with_context(|| format!("{} is not a run config of this version", config.display()))?;
+        let held: Config = toml::from_str(&text)
+            .with_context(|| format!("{} is not a run config of this version", config.display()))?;
         let (held, wanted) = (toml::Value::try_from(&held)?, toml::Value::try_from(&cell.config)?);
         if let Some(diff) = first_difference(&held, &wanted, "") {
             bail!(
@@ -284,7 +313,10 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
         return print_status(&args.grid, &grid);
     }
     if let Some(i) = args.index {
-        let cell = grid.cells.get(i).with_context(|| format!("--index {i}: the grid has runs 0 to {}", grid.cells.len() - 1))?;
+        let cell = grid
+            .cells
+            .get(i)
+            .with_context(|| format!("--index {i}: the grid has runs 0 to {}", grid.cells.len() - 1))?;
         return run_cell(cell);
     }
     if args.slurm {
@@ -304,7 +336,12 @@ fn lock_cell(cell: &Cell) -> anyhow::Result<Option<CellLock>> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     }
-    let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         use std::os::fd::AsRawFd;
@@ -359,7 +396,9 @@ fn print_status(grid_path: &Path, grid: &Grid) -> anyhow::Result<()> {
         let (k, what) = match state {
             RunState::Finished => (0, format!("finished      {steps}/{steps}")),
             RunState::Interrupted { step } if running => (1, format!("running       {step}/{steps}")),
-            RunState::Interrupted { step } => (1, format!("interrupted   {step}/{steps} (resumes from its checkpoint)")),
+            RunState::Interrupted { step } => {
+                (1, format!("interrupted   {step}/{steps} (resumes from its checkpoint)"))
+            }
             RunState::Unstarted { .. } if running => (1, format!("running       0/{steps}")),
             RunState::Unstarted { .. } => (2, format!("not started   0/{steps}")),
         };
@@ -463,7 +502,9 @@ fn run_local(args: &SweepArgs, grid: &Grid) -> anyhow::Result<()> {
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let bar = ProgressBar::new(total_steps);
     bar.set_style(
-        ProgressStyle::with_template("sweep [{bar:30}] {pos}/{len} steps {msg} ETA {eta}").expect("valid template").progress_chars("=> "),
+        ProgressStyle::with_template("sweep [{bar:30}] {pos}/{len} steps {msg} ETA {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
     );
     let say = |msg: String| if tty { bar.println(msg) } else { eprintln!("{msg}") };
     let steps_of = |i: usize| grid.cells[i].config.train.steps;
@@ -597,7 +638,11 @@ fn sbatch_script(args: &SweepArgs, grid: &Grid, pending: &[usize]) -> anyhow::Re
         array.push_str(&format!("%{m}"));
     }
     let mut s = String::from("#!/bin/bash\n");
-    s.push_str(&format!("# `acssil sweep --slurm`: the {} unfinished runs of {}\n", pending.len(), grid_path.display()));
+    s.push_str(&format!(
+        "# `acssil sweep --slurm`: the {} unfinished runs of {}\n",
+        pending.len(),
+        grid_path.display()
+    ));
     s.push_str("#SBATCH --job-name=acssil-sweep\n");
     s.push_str(&format!("#SBATCH --array={array}\n"));
     s.push_str("#SBATCH --ntasks=1\n#SBATCH --cpus-per-task=1\n");

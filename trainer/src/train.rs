@@ -57,7 +57,15 @@ pub struct TrainArgs {
 impl TrainArgs {
     /// A new run of the shipped demos into `out`, as `acssil train --task .. --set ..` starts it.
     pub fn fresh(task: Task, method: Method, seed: u64, steps: Option<u64>, set: Vec<String>, out: PathBuf) -> Self {
-        TrainArgs { task: Some(task), method: Some(method), seed: Some(seed), steps, set, out: Some(out), ..Default::default() }
+        TrainArgs {
+            task: Some(task),
+            method: Some(method),
+            seed: Some(seed),
+            steps,
+            set,
+            out: Some(out),
+            ..Default::default()
+        }
     }
 
     /// `acssil train --resume DIR`.
@@ -70,7 +78,8 @@ impl TrainArgs {
 /// tasks), cut to `train.demo_episodes`.
 pub fn load_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<StateDemos> {
     let (path, bytes) = read_demo_file(cfg.task, path)?;
-    let demos = acssil_core::io::demos::load_state_demos(&bytes, cfg.task).with_context(|| format!("demos {}", path.display()))?;
+    let demos = acssil_core::io::demos::load_state_demos(&bytes, cfg.task)
+        .with_context(|| format!("demos {}", path.display()))?;
     let n = demo_episodes(cfg, demos.episodes, &path)?;
     Ok(demos.first_episodes(n))
 }
@@ -78,7 +87,8 @@ pub fn load_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<StateDemo
 /// The demos with their actions, for `replay.demos = "recorded"` only.
 fn load_demos_with_actions(cfg: &Config, path: Option<&Path>) -> anyhow::Result<DemoSet> {
     let (path, bytes) = read_demo_file(cfg.task, path)?;
-    let set = acssil_core::io::demos::load_demo_set(&bytes, cfg.task).with_context(|| format!("demos {}", path.display()))?;
+    let set =
+        acssil_core::io::demos::load_demo_set(&bytes, cfg.task).with_context(|| format!("demos {}", path.display()))?;
     let n = demo_episodes(cfg, set.episodes, &path)?;
     Ok(set.first_episodes(n))
 }
@@ -111,12 +121,18 @@ pub fn run_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<(ReplayDem
         DemoReplay::Inferred if guidance == Guidance::Actions => bail!(
             "replay.demos = \"inferred\" is for methods that read no demo action ({}); {} reads the recorded actions: \
              use replay.demos = \"recorded\"",
-            Method::ALL.iter().filter(|m| m.guidance() != Guidance::Actions).map(|m| m.name()).collect::<Vec<_>>().join(", "),
+            Method::ALL
+                .iter()
+                .filter(|m| m.guidance() != Guidance::Actions)
+                .map(|m| m.name())
+                .collect::<Vec<_>>()
+                .join(", "),
             cfg.method
         ),
         DemoReplay::Inferred => {
             let states = load_demos(cfg, path)?;
-            let view = if guidance == Guidance::None { LearnerDemos::None } else { LearnerDemos::States(states.clone()) };
+            let view =
+                if guidance == Guidance::None { LearnerDemos::None } else { LearnerDemos::States(states.clone()) };
             Ok((ReplayDemos::Inferred(states), view))
         }
         DemoReplay::None => Ok((
@@ -153,7 +169,8 @@ fn read_demo_file(task: Task, path: Option<&Path>) -> anyhow::Result<(PathBuf, V
 
 /// Applies `key=value` to the config through its TOML form, so unknown keys are refused.
 pub fn apply_set(cfg: &Config, assignment: &str) -> anyhow::Result<Config> {
-    let (key, value) = assignment.split_once('=').with_context(|| format!("--set {assignment:?}: expected KEY=VALUE"))?;
+    let (key, value) =
+        assignment.split_once('=').with_context(|| format!("--set {assignment:?}: expected KEY=VALUE"))?;
     if key.trim() == "replay.demo_transitions" {
         bail!("--set {key}: {RETIRED_DEMO_TRANSITIONS}");
     }
@@ -292,11 +309,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let (dir, mut trainer, mut rows) = match &args.resume {
         Some(dir) => {
             let run: serde_json::Value = serde_json::from_str(
-                &std::fs::read_to_string(dir.join("run.json")).with_context(|| format!("{} is not a run folder", dir.display()))?,
+                &std::fs::read_to_string(dir.join("run.json"))
+                    .with_context(|| format!("{} is not a run folder", dir.display()))?,
             )?;
             let demos_path = run["demos"].as_str().map(PathBuf::from);
-            let (mut trainer, rows) =
-                checkpoint::load(&dir.join("checkpoint.safetensors"), |cfg| Ok(run_demos(cfg, demos_path.as_deref())?.1))?;
+            let (mut trainer, rows) = checkpoint::load(&dir.join("checkpoint.safetensors"), |cfg| {
+                Ok(run_demos(cfg, demos_path.as_deref())?.1)
+            })?;
             if let Some(s) = args.steps {
                 trainer.learner.cfg_mut().train.steps = s;
             }
@@ -446,7 +465,9 @@ fn truncate_after_step(path: &Path, step: u64) -> anyhow::Result<()> {
     let kept: Vec<&str> = text
         .lines()
         .enumerate()
-        .filter(|(i, line)| *i == 0 || line.split(',').next().and_then(|v| v.parse::<u64>().ok()).is_some_and(|s| s <= step))
+        .filter(|(i, line)| {
+            *i == 0 || line.split(',').next().and_then(|v| v.parse::<u64>().ok()).is_some_and(|s| s <= step)
+        })
         .map(|(_, line)| line)
         .collect();
     crate::write_atomically(path, (kept.join("\n") + "\n").as_bytes())

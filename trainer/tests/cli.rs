@@ -15,7 +15,18 @@ fn tmp(name: &str) -> std::path::PathBuf {
 #[test]
 fn demos_writes_a_file_and_a_json_summary() {
     let out = tmp("d.safetensors");
-    let o = acssil(&["demos", "--task", "gauze-retrieve", "--episodes", "4", "--seed", "3", "--out", out.to_str().unwrap(), "--json"]);
+    let o = acssil(&[
+        "demos",
+        "--task",
+        "gauze-retrieve",
+        "--episodes",
+        "4",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let line = String::from_utf8(o.stdout).unwrap();
     let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
@@ -32,11 +43,38 @@ fn demos_writes_a_file_and_a_json_summary() {
 
     // The same seed gives the same bytes; --state-only drops the actions.
     let again = tmp("d2.safetensors");
-    assert!(acssil(&["demos", "--task", "gauze-retrieve", "--episodes", "4", "--seed", "3", "--out", again.to_str().unwrap()]).status.success());
+    assert!(acssil(&[
+        "demos",
+        "--task",
+        "gauze-retrieve",
+        "--episodes",
+        "4",
+        "--seed",
+        "3",
+        "--out",
+        again.to_str().unwrap()
+    ])
+    .status
+    .success());
     assert_eq!(bytes, std::fs::read(&again).unwrap());
     let so = tmp("so.safetensors");
-    assert!(acssil(&["demos", "--task", "gauze-retrieve", "--episodes", "4", "--seed", "3", "--state-only", "--out", so.to_str().unwrap()]).status.success());
-    let set = acssil_core::io::demos::load_demo_set(&std::fs::read(&so).unwrap(), acssil_core::env::Task::GauzeRetrieve).unwrap();
+    assert!(acssil(&[
+        "demos",
+        "--task",
+        "gauze-retrieve",
+        "--episodes",
+        "4",
+        "--seed",
+        "3",
+        "--state-only",
+        "--out",
+        so.to_str().unwrap()
+    ])
+    .status
+    .success());
+    let set =
+        acssil_core::io::demos::load_demo_set(&std::fs::read(&so).unwrap(), acssil_core::env::Task::GauzeRetrieve)
+            .unwrap();
     assert!(set.action.is_none());
 }
 
@@ -59,11 +97,8 @@ fn user_errors_exit_2_with_a_message() {
 fn bench_env_prints_one_json_line_per_policy() {
     let o = acssil(&["bench", "env", "--task", "needle-regrasp", "--episodes", "2", "--json"]);
     assert!(o.status.success());
-    let lines: Vec<serde_json::Value> = String::from_utf8(o.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines: Vec<serde_json::Value> =
+        String::from_utf8(o.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.len(), 2);
     assert_eq!(lines[0]["policy"], "expert");
     assert_eq!(lines[1]["policy"], "random");
@@ -99,7 +134,8 @@ fn bench_update_times_a_method_of_each_backbone() {
     for method in ["ddpgbc", "amp"] {
         let o = acssil(&["bench", "update", "--method", method, "--iterations", "3", "--json"]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let lines: Vec<serde_json::Value> = String::from_utf8(o.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let lines: Vec<serde_json::Value> =
+            String::from_utf8(o.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
         let updates: Vec<_> = lines.iter().filter(|l| l["bench"] == "update").collect();
         assert_eq!(updates.len(), 1, "{lines:?}");
         assert_eq!(updates[0]["method"], method);
@@ -117,7 +153,20 @@ fn eval_trace_of_the_shipped_policy_equals_the_browser_fixture() {
     let root = format!("{}/..", env!("CARGO_MANIFEST_DIR"));
     let trace = tmp("shipped-trace.jsonl");
     let policy = format!("{root}/assets/policies/needle-pick.safetensors");
-    let out = acssil(&["eval", "--policy", &policy, "--task", "needle-pick", "--episodes", "1", "--seed", "1", "--trace", trace.to_str().unwrap(), "--json"]);
+    let out = acssil(&[
+        "eval",
+        "--policy",
+        &policy,
+        "--task",
+        "needle-pick",
+        "--episodes",
+        "1",
+        "--seed",
+        "1",
+        "--trace",
+        trace.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let fixture = std::fs::read_to_string(format!("{root}/tests/fixtures/trace-needle-pick-s1.jsonl")).unwrap();
     assert!(
@@ -131,7 +180,20 @@ fn eval_trace_of_the_shipped_policy_equals_the_browser_fixture() {
 #[test]
 fn eval_runs_the_expert_and_random_actions() {
     let eval = |policy: &str, trace: &std::path::Path| {
-        let out = acssil(&["eval", "--policy", policy, "--task", "peg-transfer", "--episodes", "3", "--seed", "2", "--trace", trace.to_str().unwrap(), "--json"]);
+        let out = acssil(&[
+            "eval",
+            "--policy",
+            policy,
+            "--task",
+            "peg-transfer",
+            "--episodes",
+            "3",
+            "--seed",
+            "2",
+            "--trace",
+            trace.to_str().unwrap(),
+            "--json",
+        ]);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
         let lines = std::fs::read_to_string(trace).unwrap();
@@ -143,7 +205,8 @@ fn eval_runs_the_expert_and_random_actions() {
     let (random, random_trace) = eval("random", &tmp("random.jsonl"));
     assert_eq!(random, 0.0);
     // The same episodes: the first observation of each agrees.
-    let first = |t: &str| serde_json::from_str::<serde_json::Value>(t.lines().next().unwrap()).unwrap()["observation"].clone();
+    let first =
+        |t: &str| serde_json::from_str::<serde_json::Value>(t.lines().next().unwrap()).unwrap()["observation"].clone();
     assert_eq!(first(&expert_trace), first(&random_trace));
     assert_eq!(eval("random", &tmp("random2.jsonl")).1, random_trace, "random actions are seeded");
     let out = acssil(&["eval", "--policy", "expert", "--task", "peg-transfer", "--noise", "0.1"]);
@@ -158,7 +221,21 @@ fn eval_noise_is_seeded_exploration() {
     let policy = format!("{root}/assets/policies/needle-pick.safetensors");
     let trace = |noise: &str, name: &str| {
         let path = tmp(name);
-        let out = acssil(&["eval", "--policy", &policy, "--task", "needle-pick", "--episodes", "1", "--seed", "1", "--noise", noise, "--trace", path.to_str().unwrap()]);
+        let out = acssil(&[
+            "eval",
+            "--policy",
+            &policy,
+            "--task",
+            "needle-pick",
+            "--episodes",
+            "1",
+            "--seed",
+            "1",
+            "--noise",
+            noise,
+            "--trace",
+            path.to_str().unwrap(),
+        ]);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         std::fs::read_to_string(path).unwrap()
     };

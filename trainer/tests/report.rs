@@ -17,9 +17,14 @@ const HEADER: &str = "step,episode,kind,train/success_rate,eval/success_rate,eva
 fn run(root: &Path, folder: &str, task: &str, method: &str, seed: u64, extra: &str, last: f64, finished: bool) {
     let dir = root.join(folder).join(format!("s{seed}"));
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(dir.join("config.toml"), format!("task = \"{task}\"\nmethod = \"{method}\"\nseed = {seed}\n{extra}")).unwrap();
+    std::fs::write(
+        dir.join("config.toml"),
+        format!("task = \"{task}\"\nmethod = \"{method}\"\nseed = {seed}\n{extra}"),
+    )
+    .unwrap();
     std::fs::write(dir.join("run.json"), "{\"git_revision\": \"0123456789abcdef\", \"scene_version\": 4}").unwrap();
-    let mut metrics = format!("{HEADER}\n1000,20,train,0,,\n50000,1000,eval,,0.1,-45\n100000,2000,eval,,{},-40\n", last / 2.0);
+    let mut metrics =
+        format!("{HEADER}\n1000,20,train,0,,\n50000,1000,eval,,0.1,-45\n100000,2000,eval,,{},-40\n", last / 2.0);
     if finished {
         metrics.push_str(&format!("150000,3000,eval,,{last},-30\n"));
         std::fs::write(dir.join("policy.safetensors"), b"").unwrap();
@@ -55,7 +60,12 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
     let o = report(&[&runs], &a);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let md = std::fs::read_to_string(a.join("report.md")).unwrap();
-    let row = |task: &str| md.lines().find(|l| l.starts_with(&format!("| {task} |"))).unwrap_or_else(|| panic!("no {task} row in {md}")).to_string();
+    let row = |task: &str| {
+        md.lines()
+            .find(|l| l.starts_with(&format!("| {task} |")))
+            .unwrap_or_else(|| panic!("no {task} row in {md}"))
+            .to_string()
+    };
 
     // Table I, needle-pick: AC-SSIL 1.0, 0.9, 0.5 -> mean 0.80, population std
     // sqrt((0.04 + 0.01 + 0.09) / 3) = 0.216; Base AC 0.5, 0.0 -> 0.25 ± 0.25. The replay.demos
@@ -73,7 +83,9 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
     // IQM of AC-SSIL over both tasks: [0.5, 0.75, 0.9, 1.0], one cut from each end -> 0.825.
     // P(AC-SSIL > Base AC) on needle-pick alone: of the 6 pairs, 5 wins and a tie (0.5 = 0.5)
     // -> 5.5 / 6 = 0.917.
-    let agg = |m: &str| md.lines().find(|l| l.starts_with(&format!("| {m} | "))).unwrap_or_else(|| panic!("no {m} row")).to_string();
+    let agg = |m: &str| {
+        md.lines().find(|l| l.starts_with(&format!("| {m} | "))).unwrap_or_else(|| panic!("no {m} row")).to_string()
+    };
     assert!(agg("ac-ssil").starts_with("| ac-ssil | 2 | 4 | 0.825 |"), "{}", agg("ac-ssil"));
     assert!(agg("base-ac").contains("| 0.917 (1 task) |"), "{}", agg("base-ac"));
     assert!(agg("base-ac").starts_with("| base-ac | 1 | 2 | 0.250 |"), "{}", agg("base-ac"));

@@ -60,7 +60,8 @@ impl Cluster {
         // Built before the check, so that a half-started cluster is stopped too.
         let mut cluster = Cluster { dir: dir.to_path_buf(), conf: String::new() };
         assert!(o.status.success(), "the one-node Slurm did not start (run scripts/setup.sh first): {}", text(&o));
-        let conf = String::from_utf8_lossy(&o.stdout).lines().find_map(|l| l.strip_prefix("SLURM_CONF=").map(str::to_string));
+        let conf =
+            String::from_utf8_lossy(&o.stdout).lines().find_map(|l| l.strip_prefix("SLURM_CONF=").map(str::to_string));
         cluster.conf = conf.expect("cluster.sh prints SLURM_CONF");
         cluster
     }
@@ -69,7 +70,13 @@ impl Cluster {
 /// `acssil sweep --slurm` of the smoke grid into `out`, on `cluster`.
 fn submit_to(out: &Path, cluster: &Cluster) -> Output {
     let mut c = Command::new(BIN);
-    c.arg("sweep").arg("--grid").arg(smoke_grid()).arg("--out").arg(out).arg("--slurm").env("SLURM_CONF", &cluster.conf);
+    c.arg("sweep")
+        .arg("--grid")
+        .arg(smoke_grid())
+        .arg("--out")
+        .arg(out)
+        .arg("--slurm")
+        .env("SLURM_CONF", &cluster.conf);
     c.output().unwrap()
 }
 
@@ -93,7 +100,11 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
         c.spawn().unwrap()
     };
     let started = Instant::now();
-    let mid_run = || CELLS.iter().any(|c| local.join(c).join("checkpoint.safetensors").exists() && !local.join(c).join("policy.safetensors").exists());
+    let mid_run = || {
+        CELLS.iter().any(|c| {
+            local.join(c).join("checkpoint.safetensors").exists() && !local.join(c).join("policy.safetensors").exists()
+        })
+    };
     while !mid_run() {
         assert!(child.try_wait().unwrap().is_none(), "the sweep ended before any run was caught mid-way");
         assert!(started.elapsed() < Duration::from_secs(600), "no checkpoint within 600 s");
@@ -101,7 +112,12 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
     }
     // The run caught mid-way has about half its steps to go: while its worker holds the lock,
     // a second process is refused the cell, and --status reads it as running.
-    let busy = CELLS.iter().position(|c| local.join(c).join("checkpoint.safetensors").exists() && !local.join(c).join("policy.safetensors").exists()).unwrap();
+    let busy = CELLS
+        .iter()
+        .position(|c| {
+            local.join(c).join("checkpoint.safetensors").exists() && !local.join(c).join("policy.safetensors").exists()
+        })
+        .unwrap();
     let twice = sweep(&smoke_grid(), &local, &["--index", &busy.to_string()]);
     assert_eq!(twice.status.code(), Some(2), "{}", text(&twice));
     assert!(text(&twice).contains("is being trained by another process"), "{}", text(&twice));
@@ -146,18 +162,34 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
     assert!(job.parse::<u64>().is_ok(), "sbatch's job id on stdout: {job:?}");
     let started = Instant::now();
     loop {
-        let q = Command::new("squeue").args(["-h", "-j", &job, "-o", "%i %T"]).env("SLURM_CONF", &cluster.conf).output().unwrap();
+        let q = Command::new("squeue")
+            .args(["-h", "-j", &job, "-o", "%i %T"])
+            .env("SLURM_CONF", &cluster.conf)
+            .output()
+            .unwrap();
         if q.status.success() && q.stdout.is_empty() {
             break;
         }
-        assert!(started.elapsed() < Duration::from_secs(900), "the job array did not finish within 900 s: {}", text(&q));
+        assert!(
+            started.elapsed() < Duration::from_secs(900),
+            "the job array did not finish within 900 s: {}",
+            text(&q)
+        );
         std::thread::sleep(Duration::from_millis(500));
     }
     for cell in CELLS {
         let (a, b) = (local.join(cell), on_slurm.join(cell));
-        assert!(b.join("policy.safetensors").exists(), "{cell} finished on Slurm; logs under {}", on_slurm.join("slurm/logs").display());
+        assert!(
+            b.join("policy.safetensors").exists(),
+            "{cell} finished on Slurm; logs under {}",
+            on_slurm.join("slurm/logs").display()
+        );
         assert_eq!(metrics_without_clock(&a), metrics_without_clock(&b), "{cell}: the same metrics");
-        assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(b.join("policy.safetensors")).unwrap(), "{cell}");
+        assert_eq!(
+            std::fs::read(a.join("policy.safetensors")).unwrap(),
+            std::fs::read(b.join("policy.safetensors")).unwrap(),
+            "{cell}"
+        );
     }
     let logs = std::fs::read_dir(on_slurm.join("slurm/logs")).unwrap().count();
     assert_eq!(logs, 8, "one log per array task");

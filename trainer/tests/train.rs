@@ -15,9 +15,22 @@ fn fresh_dir(name: &str) -> PathBuf {
 }
 
 const TINY: &[&str] = &[
-    "--set", "ddpg.hidden=32", "--set", "ddpg.batch_size=16", "--set", "train.seed_episodes=2",
-    "--set", "train.updates_per_episode=2", "--set", "train.log_every_episodes=2",
-    "--set", "train.eval_every=200", "--set", "train.checkpoint_every=200", "--set", "train.eval_episodes=2",
+    "--set",
+    "ddpg.hidden=32",
+    "--set",
+    "ddpg.batch_size=16",
+    "--set",
+    "train.seed_episodes=2",
+    "--set",
+    "train.updates_per_episode=2",
+    "--set",
+    "train.log_every_episodes=2",
+    "--set",
+    "train.eval_every=200",
+    "--set",
+    "train.checkpoint_every=200",
+    "--set",
+    "train.eval_episodes=2",
 ];
 
 fn train(dir: &Path, steps: &str, method: &str) -> std::process::Output {
@@ -25,7 +38,19 @@ fn train(dir: &Path, steps: &str, method: &str) -> std::process::Output {
 }
 
 fn train_with(dir: &Path, steps: &str, method: &str, extra: &[&str]) -> std::process::Output {
-    let mut args = vec!["train", "--task", "needle-pick", "--method", method, "--seed", "4", "--steps", steps, "--out", dir.to_str().unwrap()];
+    let mut args = vec![
+        "train",
+        "--task",
+        "needle-pick",
+        "--method",
+        method,
+        "--seed",
+        "4",
+        "--steps",
+        steps,
+        "--out",
+        dir.to_str().unwrap(),
+    ];
     args.extend_from_slice(TINY);
     args.extend_from_slice(extra);
     acssil(&args)
@@ -44,13 +69,21 @@ fn same_seed_same_metrics_and_exact_resume() {
     let ma = metrics_without_clock(&a);
     assert_eq!(ma, metrics_without_clock(&b), "same seed, same metrics");
     assert!(ma.len() > 6 && ma.iter().any(|l| l.contains(",eval,")));
-    for f in ["config.toml", "run.json", "checkpoint.safetensors", "policy.safetensors", "policies/step-200.safetensors", "policies/step-600.safetensors"] {
+    for f in [
+        "config.toml",
+        "run.json",
+        "checkpoint.safetensors",
+        "policy.safetensors",
+        "policies/step-200.safetensors",
+        "policies/step-600.safetensors",
+    ] {
         assert!(a.join(f).exists(), "{f}");
     }
     let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("run.json")).unwrap()).unwrap();
     assert!(run["command"].is_array());
     // The revision the binary was built from (a build script bakes it in).
-    let head = Command::new("git").args(["rev-parse", "HEAD"]).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    let head =
+        Command::new("git").args(["rev-parse", "HEAD"]).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
     let head = String::from_utf8_lossy(&head.stdout).trim().to_string();
     let revision = run["git_revision"].as_str().unwrap();
     assert!(!head.is_empty() && revision.starts_with(&head), "run.json names {revision}, the checkout is at {head}");
@@ -66,7 +99,10 @@ fn same_seed_same_metrics_and_exact_resume() {
     let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(ma, metrics_without_clock(&c), "resumed run diverged");
-    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(c.join("policy.safetensors")).unwrap());
+    assert_eq!(
+        std::fs::read(a.join("policy.safetensors")).unwrap(),
+        std::fs::read(c.join("policy.safetensors")).unwrap()
+    );
 
     // A run folder is never overwritten.
     let o = train(&a, "600", "ac-ssil");
@@ -80,7 +116,20 @@ fn exported_policy_reads_the_same_in_python() {
     assert!(train(&d, "200", "base-ac").status.success());
     let policy = d.join("policy.safetensors");
     let trace = d.join("trace.jsonl");
-    let o = acssil(&["eval", "--policy", policy.to_str().unwrap(), "--task", "needle-pick", "--episodes", "2", "--seed", "3", "--trace", trace.to_str().unwrap(), "--json"]);
+    let o = acssil(&[
+        "eval",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--task",
+        "needle-pick",
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+        "--trace",
+        trace.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
     assert_eq!(v["episodes"], 2);
@@ -88,7 +137,12 @@ fn exported_policy_reads_the_same_in_python() {
     assert_eq!(std::fs::read_to_string(&trace).unwrap().lines().count(), 100);
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/python/check_policy.py");
     let o = Command::new("python3").args([script, policy.to_str().unwrap(), trace.to_str().unwrap()]).output().unwrap();
-    assert!(o.status.success(), "python check failed: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "python check failed: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(String::from_utf8_lossy(&o.stdout).contains("100 actions agree"));
 }
 
@@ -114,20 +168,41 @@ fn baselines_resume_exactly_and_refuse_state_only_demos() {
     let d = fresh_dir("state-only");
     std::fs::create_dir_all(&d).unwrap();
     let file = d.join("demos.safetensors");
-    let o = acssil(&["demos", "--task", "needle-pick", "--episodes", "2", "--state-only", "--out", file.to_str().unwrap()]);
+    let o =
+        acssil(&["demos", "--task", "needle-pick", "--episodes", "2", "--state-only", "--out", file.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let out = d.join("run");
     let o = acssil(&[
-        "train", "--task", "needle-pick", "--method", "ddpgbc", "--demos", file.to_str().unwrap(),
-        "--set", "replay.demos=\"none\"", "--out", out.to_str().unwrap(),
+        "train",
+        "--task",
+        "needle-pick",
+        "--method",
+        "ddpgbc",
+        "--demos",
+        file.to_str().unwrap(),
+        "--set",
+        "replay.demos=\"none\"",
+        "--out",
+        out.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("method ddpgbc learns from demonstrated actions") && err.contains("state-only"), "{err}");
     // The same file serves a state-only method.
     let mut args = vec![
-        "train", "--task", "needle-pick", "--method", "ac-std", "--demos", file.to_str().unwrap(),
-        "--set", "replay.demos=\"none\"", "--steps", "200", "--out", out.to_str().unwrap(),
+        "train",
+        "--task",
+        "needle-pick",
+        "--method",
+        "ac-std",
+        "--demos",
+        file.to_str().unwrap(),
+        "--set",
+        "replay.demos=\"none\"",
+        "--steps",
+        "200",
+        "--out",
+        out.to_str().unwrap(),
     ];
     args.extend_from_slice(TINY);
     let o = acssil(&args);
@@ -143,21 +218,36 @@ fn bad_input_is_refused_with_exit_2() {
         assert!(err.contains(needle), "{args:?}: {err}");
     };
     let d = fresh_dir("bad");
-    expect_2(&["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()], "[possible values: base-ac, actor-ssil, ac-ssil, ddpgbc, col, dex, ac-bc, ac-std, awac, amp]");
-    expect_2(&["train", "--set", "ssil.k_nieghbours=3", "--out", d.to_str().unwrap()], "unknown config key 'k_nieghbours'");
+    expect_2(
+        &["train", "--method", "ddpg-plus", "--out", d.to_str().unwrap()],
+        "[possible values: base-ac, actor-ssil, ac-ssil, ddpgbc, col, dex, ac-bc, ac-std, awac, amp]",
+    );
+    expect_2(
+        &["train", "--set", "ssil.k_nieghbours=3", "--out", d.to_str().unwrap()],
+        "unknown config key 'k_nieghbours'",
+    );
     expect_2(&["train", "--set", "nope.x=1", "--out", d.to_str().unwrap()], "unknown config section 'nope'");
     expect_2(&["train", "--set", "ddpg.gamma=fast", "--out", d.to_str().unwrap()], "ddpg.gamma=fast");
     expect_2(&["train", "--set", "replay.demos=\"all\"", "--out", d.to_str().unwrap()], "replay.demos");
     // The retired boolean says what to write instead, from --set and from a config file.
-    expect_2(&["train", "--set", "replay.demo_transitions=true", "--out", d.to_str().unwrap()], "write replay.demos = \"recorded\"");
+    expect_2(
+        &["train", "--set", "replay.demo_transitions=true", "--out", d.to_str().unwrap()],
+        "write replay.demos = \"recorded\"",
+    );
     let old = d.with_extension("toml");
     std::fs::write(&old, "[replay]\ndemo_transitions = true\n").unwrap();
-    expect_2(&["train", "--config", old.to_str().unwrap(), "--out", d.to_str().unwrap()], "write replay.demos = \"recorded\"");
+    expect_2(
+        &["train", "--config", old.to_str().unwrap(), "--out", d.to_str().unwrap()],
+        "write replay.demos = \"recorded\"",
+    );
     expect_2(
         &["train", "--set", "replay.demos=\"none\"", "--set", "replay.keep_demos=true", "--out", d.to_str().unwrap()],
         "replay.keep_demos keeps the recorded demo episodes",
     );
-    expect_2(&["train", "--set", "train.demo_episodes=101", "--out", d.to_str().unwrap()], "train.demo_episodes = 101, but");
+    expect_2(
+        &["train", "--set", "train.demo_episodes=101", "--out", d.to_str().unwrap()],
+        "train.demo_episodes = 101, but",
+    );
     let gauze = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/demos/gauze-retrieve.safetensors");
     expect_2(&["train", "--demos", gauze, "--out", d.to_str().unwrap()], "expected needle-pick");
 
@@ -191,7 +281,14 @@ fn nan_losses_stop_training_and_keep_the_last_checkpoint() {
     let mut args = vec!["train", "--method", "base-ac", "--steps", "2000", "--out", d.to_str().unwrap()];
     args.extend_from_slice(TINY);
     // Updates start after 6 random episodes, past the checkpoint at step 200.
-    args.extend_from_slice(&["--set", "train.seed_episodes=6", "--set", "ddpg.critic_lr=1e30", "--set", "ddpg.actor_lr=1e30"]);
+    args.extend_from_slice(&[
+        "--set",
+        "train.seed_episodes=6",
+        "--set",
+        "ddpg.critic_lr=1e30",
+        "--set",
+        "ddpg.actor_lr=1e30",
+    ]);
     let o = acssil(&args);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
@@ -209,7 +306,19 @@ fn nan_losses_stop_training_and_keep_the_last_checkpoint() {
 fn kept_demos_resume_exactly() {
     // Base AC on a buffer of 104 episodes: the 100 demos and 4 agent slots.
     let run = |dir: &Path, steps: &str, keep: bool| {
-        let mut args = vec!["train", "--task", "needle-pick", "--method", "base-ac", "--seed", "4", "--steps", steps, "--out", dir.to_str().unwrap()];
+        let mut args = vec![
+            "train",
+            "--task",
+            "needle-pick",
+            "--method",
+            "base-ac",
+            "--seed",
+            "4",
+            "--steps",
+            steps,
+            "--out",
+            dir.to_str().unwrap(),
+        ];
         args.extend_from_slice(TINY);
         args.extend_from_slice(&["--set", "replay.capacity=5200"]);
         if keep {
@@ -222,14 +331,18 @@ fn kept_demos_resume_exactly() {
     let a = fresh_dir("keep-a");
     let o = run(&a, "600", true);
     assert!(String::from_utf8_lossy(&o.stderr).contains("replay.demos = recorded (kept: never replaced)"));
-    let run_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("run.json")).unwrap()).unwrap();
+    let run_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("run.json")).unwrap()).unwrap();
     assert_eq!(run_json["replay_keep_demos"], true);
     let c = fresh_dir("keep-c");
     run(&c, "400", true);
     let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "resumed run diverged");
-    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(c.join("policy.safetensors")).unwrap());
+    assert_eq!(
+        std::fs::read(a.join("policy.safetensors")).unwrap(),
+        std::fs::read(c.join("policy.safetensors")).unwrap()
+    );
 
     // Switched on at a checkpoint from before the first replacement (200 steps: 4 agent
     // episodes in the 4 slots beside the demos), it is the same run as keep_demos from the start.
@@ -238,16 +351,27 @@ fn kept_demos_resume_exactly() {
     let o = acssil(&["train", "--resume", d.to_str().unwrap(), "--steps", "600", "--keep-demos"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(metrics_without_clock(&a), metrics_without_clock(&d), "keep_demos switched on at 200 steps");
-    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(d.join("policy.safetensors")).unwrap());
-    let run_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("run.json")).unwrap()).unwrap();
-    assert_eq!((run_json["keep_demos_from_step"].as_u64(), run_json["replay_keep_demos"].as_bool()), (Some(200), Some(true)));
+    assert_eq!(
+        std::fs::read(a.join("policy.safetensors")).unwrap(),
+        std::fs::read(d.join("policy.safetensors")).unwrap()
+    );
+    let run_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("run.json")).unwrap()).unwrap();
+    assert_eq!(
+        (run_json["keep_demos_from_step"].as_u64(), run_json["replay_keep_demos"].as_bool()),
+        (Some(200), Some(true))
+    );
 
     // After the buffer has replaced episodes it is refused: the demos may already be gone.
     let e = fresh_dir("keep-e");
     run(&e, "400", false);
     let o = acssil(&["train", "--resume", e.to_str().unwrap(), "--steps", "600", "--keep-demos"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("before the buffer first replaces an episode"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("before the buffer first replaces an episode"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// `replay.demos = "inferred"`, from the command line: a run resumes exactly with its
@@ -259,9 +383,11 @@ fn kept_demos_resume_exactly() {
 fn inferred_demos_resume_exactly_and_never_read_an_action() {
     let d = fresh_dir("inferred-demos");
     std::fs::create_dir_all(&d).unwrap();
-    let (with, without, poisoned) = (d.join("with.safetensors"), d.join("state-only.safetensors"), d.join("nan.safetensors"));
+    let (with, without, poisoned) =
+        (d.join("with.safetensors"), d.join("state-only.safetensors"), d.join("nan.safetensors"));
     for (file, flag) in [(&with, None), (&without, Some("--state-only"))] {
-        let mut args = vec!["demos", "--task", "needle-pick", "--episodes", "4", "--seed", "3", "--out", file.to_str().unwrap()];
+        let mut args =
+            vec!["demos", "--task", "needle-pick", "--episodes", "4", "--seed", "3", "--out", file.to_str().unwrap()];
         args.extend(flag);
         let o = acssil(&args);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -272,10 +398,24 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
     std::fs::write(&poisoned, acssil_core::io::demos::to_bytes(&set).unwrap()).unwrap();
 
     let extra = |file: &Path| -> Vec<String> {
-        ["--demos", file.to_str().unwrap(), "--set", "replay.demos=\"inferred\"", "--set", "idm.hidden=32", "--set", "idm.batch_size=16",
-         "--set", "idm.pretrain_updates=20", "--set", "idm.updates_per_episode=2", "--set", "idm.relabel_every_episodes=3"]
-            .map(String::from)
-            .to_vec()
+        [
+            "--demos",
+            file.to_str().unwrap(),
+            "--set",
+            "replay.demos=\"inferred\"",
+            "--set",
+            "idm.hidden=32",
+            "--set",
+            "idm.batch_size=16",
+            "--set",
+            "idm.pretrain_updates=20",
+            "--set",
+            "idm.updates_per_episode=2",
+            "--set",
+            "idm.relabel_every_episodes=3",
+        ]
+        .map(String::from)
+        .to_vec()
     };
     let run = |dir: &Path, steps: &str, file: &Path| {
         let args = extra(file);
@@ -297,7 +437,10 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
     run(&b, "600", &poisoned);
     assert_eq!(metrics_without_clock(&a), metrics_without_clock(&b), "the NaN actions reached the run");
     assert_eq!(rows, idm_rows(&b));
-    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(b.join("policy.safetensors")).unwrap());
+    assert_eq!(
+        std::fs::read(a.join("policy.safetensors")).unwrap(),
+        std::fs::read(b.join("policy.safetensors")).unwrap()
+    );
 
     let c = fresh_dir("inferred-c");
     run(&c, "400", &without);
@@ -305,7 +448,10 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "resumed run diverged");
     assert_eq!(rows, idm_rows(&c), "idm.csv of the resumed run");
-    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(c.join("policy.safetensors")).unwrap());
+    assert_eq!(
+        std::fs::read(a.join("policy.safetensors")).unwrap(),
+        std::fs::read(c.join("policy.safetensors")).unwrap()
+    );
 
     let check = acssil(&["idm-check", "--run", a.to_str().unwrap(), "--demos", with.to_str().unwrap(), "--json"]);
     assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
@@ -323,7 +469,10 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
     refused(&["idm-check", "--run", a.to_str().unwrap(), "--demos", without.to_str().unwrap()], "is state-only");
     let recorded = fresh_dir("inferred-recorded");
     assert!(train(&recorded, "200", "base-ac").status.success());
-    refused(&["idm-check", "--run", recorded.to_str().unwrap(), "--demos", with.to_str().unwrap()], "needs an \"inferred\" run");
+    refused(
+        &["idm-check", "--run", recorded.to_str().unwrap(), "--demos", with.to_str().unwrap()],
+        "needs an \"inferred\" run",
+    );
     let e = fresh_dir("inferred-dex");
     refused(
         &["train", "--method", "dex", "--set", "replay.demos=\"inferred\"", "--out", e.to_str().unwrap()],

@@ -293,7 +293,8 @@ impl Playground {
             return Err(format!("demo episode {episode} does not exist; the file has {}", demos.episodes));
         }
         if self.demo_env_seeds.as_ref().is_none_or(|s| s.len() < demos.episodes) {
-            let seeds = episode_seeds(self.task, demos.episodes, self.demo_collection_seed).map_err(|e| e.to_string())?;
+            let seeds =
+                episode_seeds(self.task, demos.episodes, self.demo_collection_seed).map_err(|e| e.to_string())?;
             self.demo_env_seeds = Some(seeds);
         }
         self.source = Source::Demo(episode);
@@ -425,7 +426,11 @@ impl Playground {
         let found = matcher.nearest(&q, self.k);
         let rows = found
             .iter()
-            .map(|&(d2, i)| MatchRow { episode: i / STATES_PER_EPISODE, step: i % STATES_PER_EPISODE, distance: d2.sqrt() })
+            .map(|&(d2, i)| MatchRow {
+                episode: i / STATES_PER_EPISODE,
+                step: i % STATES_PER_EPISODE,
+                distance: d2.sqrt(),
+            })
             .collect();
         let policy = self.key_policy(space);
         let pseudo_action = policy.map(|p| {
@@ -456,7 +461,9 @@ impl Playground {
         goal_sphere(scene.goal, out);
         if ghosts && self.demos.is_some() {
             let rows = self.nearest().rows;
-            let (Some(meshes), Some(scene), Some(d)) = (&self.meshes, self.env.scene(), &self.demos) else { return opaque };
+            let (Some(meshes), Some(scene), Some(d)) = (&self.meshes, self.env.scene(), &self.demos) else {
+                return opaque;
+            };
             let link = scene.waypoint_links[0];
             for r in rows {
                 let g: Ghost = ghost_from_observation(self.task, d.observation(r.episode, r.step), &link);

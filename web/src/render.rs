@@ -126,7 +126,8 @@ pub async fn create_renderer(canvas: HtmlCanvasElement) -> Result<Renderer, JsVa
         })
         .await
         .map_err(err)?;
-    let mut config = surface.get_default_config(&adapter, w, h).ok_or_else(|| err("the canvas cannot be rendered to"))?;
+    let mut config =
+        surface.get_default_config(&adapter, w, h).ok_or_else(|| err("the canvas cannot be rendered to"))?;
     // A plain (non-sRGB) target where offered: the colours are display values already, and
     // the shader then skips a per-pixel pow.
     let plain = config.format.remove_srgb_suffix();
@@ -274,10 +275,7 @@ impl Renderer {
                     view: &view,
                     depth_slice: None,
                     resolve_target: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(background(srgb)),
-                        store: wgpu::StoreOp::Store,
-                    },
+                    ops: wgpu::Operations { load: wgpu::LoadOp::Clear(background(srgb)), store: wgpu::StoreOp::Store },
                 })],
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &self.depth,

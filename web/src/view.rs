@@ -252,7 +252,10 @@ mod tests {
                 assert!(near(g.tools[i][0], arm.wrist_pose()), "{task}: arm {i} wrist");
             }
             let meshes = SceneMeshes::new(scene);
-            assert!(meshes.parts.iter().any(|p| p.role == Role::Object && !p.corners.is_empty()), "{task}: object mesh");
+            assert!(
+                meshes.parts.iter().any(|p| p.role == Role::Object && !p.corners.is_empty()),
+                "{task}: object mesh"
+            );
             assert!(meshes.parts.iter().all(|p| p.corners.len() % 3 == 0));
         }
     }

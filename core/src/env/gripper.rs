@@ -92,8 +92,7 @@ impl Psm {
                 FINGER_RADIUS,
             )
             .friction(1.0);
-            finger_colliders[i] =
-                world.colliders.insert_with_parent(capsule, fingers[i], &mut world.bodies);
+            finger_colliders[i] = world.colliders.insert_with_parent(capsule, fingers[i], &mut world.bodies);
         }
         let psm = Psm {
             mode,
@@ -119,9 +118,7 @@ impl Psm {
     /// Tool rotation for a yaw/pitch angle in this arm's mode.
     pub fn rotation_for(mode: RotMode, angle: f32) -> Quat {
         match mode {
-            RotMode::Yaw => {
-                Quat::from_rotation_z(angle) * Quat::from_rotation_x(-core::f32::consts::FRAC_PI_2)
-            }
+            RotMode::Yaw => Quat::from_rotation_z(angle) * Quat::from_rotation_x(-core::f32::consts::FRAC_PI_2),
             RotMode::Pitch { e0, e2 } => {
                 Quat::from_rotation_z(e2) * Quat::from_rotation_y(angle) * Quat::from_rotation_x(e0)
             }
@@ -220,8 +217,7 @@ impl Psm {
         let ball = Ball::new(FINGER_RADIUS);
         (0..FINGER_PROBES)
             .map(|k| {
-                let along = FINGER_START
-                    + (TIP_OFFSET - FINGER_START) * k as f32 / (FINGER_PROBES - 1) as f32;
+                let along = FINGER_START + (TIP_OFFSET - FINGER_START) * k as f32 / (FINGER_PROBES - 1) as f32;
                 let at = Pose::from_translation(fp.transform_point(Vec3::new(0.0, along, 0.0)));
                 match rapier3d::parry::query::contact(&at, &ball, pose, shape, TOUCH_DISTANCE) {
                     Ok(Some(c)) => c.dist,

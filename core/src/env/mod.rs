@@ -16,8 +16,8 @@ mod scene;
 mod gauze_retrieve;
 mod needle_pick;
 mod needle_regrasp;
-mod tray;
 mod peg_transfer;
+mod tray;
 
 use core::fmt;
 use core::str::FromStr;
@@ -54,8 +54,7 @@ pub enum Task {
 
 impl Task {
     /// Every task, in the paper's order.
-    pub const ALL: [Task; 4] =
-        [Task::NeedlePick, Task::GauzeRetrieve, Task::PegTransfer, Task::NeedleRegrasp];
+    pub const ALL: [Task; 4] = [Task::NeedlePick, Task::GauzeRetrieve, Task::PegTransfer, Task::NeedleRegrasp];
 
     /// The CLI name (`needle-pick`, ...).
     pub fn name(self) -> &'static str {
@@ -91,9 +90,7 @@ impl Task {
 
     /// The observation layout, one name per value (written into demo metadata).
     pub fn observation_layout(self) -> Vec<String> {
-        let arm = |i: usize| {
-            ["x", "y", "z", "roll", "pitch", "yaw", "jaw"].map(|c| format!("psm{i}.{c}")).to_vec()
-        };
+        let arm = |i: usize| ["x", "y", "z", "roll", "pitch", "yaw", "jaw"].map(|c| format!("psm{i}.{c}")).to_vec();
         let xyz = |p: &str| ["x", "y", "z"].map(|c| format!("{p}.{c}")).to_vec();
         let rpy = |p: &str| ["roll", "pitch", "yaw"].map(|c| format!("{p}.{c}")).to_vec();
         let mut v = arm(1);
@@ -124,10 +121,7 @@ impl fmt::Display for Task {
 impl FromStr for Task {
     type Err = EnvError;
     fn from_str(s: &str) -> Result<Self, EnvError> {
-        Task::ALL
-            .into_iter()
-            .find(|t| t.name() == s)
-            .ok_or_else(|| EnvError::UnknownTask(s.to_string()))
+        Task::ALL.into_iter().find(|t| t.name() == s).ok_or_else(|| EnvError::UnknownTask(s.to_string()))
     }
 }
 
@@ -168,9 +162,7 @@ pub struct Step {
 pub fn is_success(achieved: &[f32; 3], desired: &[f32; 3], task: Task) -> bool {
     let d = |i: usize| achieved[i] - desired[i];
     match task {
-        Task::PegTransfer => {
-            (d(0) * d(0) + d(1) * d(1)).sqrt() < DISTANCE_THRESHOLD && d(2).abs() < 0.004 * SCALING
-        }
+        Task::PegTransfer => (d(0) * d(0) + d(1) * d(1)).sqrt() < DISTANCE_THRESHOLD && d(2).abs() < 0.004 * SCALING,
         _ => (d(0) * d(0) + d(1) * d(1) + d(2) * d(2)).sqrt() < DISTANCE_THRESHOLD,
     }
 }
@@ -250,12 +242,7 @@ impl Env {
         self.t += 1;
         let obs = scene.observe();
         let success = is_success(&obs.achieved_goal, &obs.desired_goal, self.task);
-        Ok(Step {
-            reward: if success { 0.0 } else { -1.0 },
-            success,
-            truncated: self.t >= MAX_STEPS,
-            obs,
-        })
+        Ok(Step { reward: if success { 0.0 } else { -1.0 }, success, truncated: self.t >= MAX_STEPS, obs })
     }
 }
 

@@ -25,8 +25,7 @@ pub fn workspace() -> (Vec3, Vec3) {
 /// link 1, the arc midpoint, is at (-r, 0, 0) as in the URDF).
 pub fn needle_collider() -> ColliderBuilder {
     let point = |k: usize| {
-        let phi = core::f32::consts::FRAC_PI_2
-            + core::f32::consts::PI * k as f32 / ARC_SEGMENTS as f32;
+        let phi = core::f32::consts::FRAC_PI_2 + core::f32::consts::PI * k as f32 / ARC_SEGMENTS as f32;
         Vec3::new(NEEDLE_RADIUS * libm::cosf(phi), NEEDLE_RADIUS * libm::sinf(phi), 0.0)
     };
     let parts = (0..ARC_SEGMENTS)

@@ -46,21 +46,11 @@ pub const GRASP_BEHIND_TIP: f32 = 0.0015 * SCALING;
 pub fn build(rng: &mut Rng32) -> Scene {
     let mut world = new_world();
     // The needle's COM in the middle third of PSM1's workspace, Euler (-90°, pitch, 90°).
-    let com = Vec3::new(
-        rng.uniform(2.833, 2.917),
-        rng.uniform(0.167, 0.283),
-        rng.uniform(3.609, 3.693),
-    );
+    let com = Vec3::new(rng.uniform(2.833, 2.917), rng.uniform(0.167, 0.283), rng.uniform(3.609, 3.693));
     let pitch = rng.uniform(-105.0 * DEG, -75.0 * DEG);
-    let rot = Quat::from_rotation_z(90.0 * DEG)
-        * Quat::from_rotation_y(pitch)
-        * Quat::from_rotation_x(-90.0 * DEG);
-    let (object, object_collider) = dynamic_body(
-        &mut world,
-        rapier3d::prelude::Pose::from_parts(com, rot),
-        needle_collider(),
-        NEEDLE_MASS,
-    );
+    let rot = Quat::from_rotation_z(90.0 * DEG) * Quat::from_rotation_y(pitch) * Quat::from_rotation_x(-90.0 * DEG);
+    let (object, object_collider) =
+        dynamic_body(&mut world, rapier3d::prelude::Pose::from_parts(com, rot), needle_collider(), NEEDLE_MASS);
     // Put the body so that its centre of mass (not its arc centre) is the sampled point.
     let local_com = world.bodies[object].local_center_of_mass();
     let origin = com - rot * local_com;
@@ -83,8 +73,7 @@ pub fn build(rng: &mut Rng32) -> Scene {
     let clamp = 2.0 * libm::asinf((WIRE_RADIUS + FINGER_RADIUS) / along);
     let psm1 = Psm::spawn(&mut world, mode1, tip - TIP_OFFSET * shaft, p1, clamp, workspace(0));
     let (lo, hi) = workspace(1);
-    let psm2 =
-        Psm::spawn(&mut world, pitch_mode(1), (lo + hi) / 2.0, -90.0 * DEG, 0.0, workspace(1));
+    let psm2 = Psm::spawn(&mut world, pitch_mode(1), (lo + hi) / 2.0, -90.0 * DEG, 0.0, workspace(1));
     let mut scene = Scene {
         world,
         arms: vec![psm1, psm2],

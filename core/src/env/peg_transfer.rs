@@ -83,10 +83,7 @@ pub fn build(rng: &mut Rng32) -> Scene {
     for (x, y) in PEGS_XY {
         world.colliders.insert(
             ColliderBuilder::cylinder(PEG_LENGTH / 2.0, PEG_RADIUS)
-                .position(Pose::from_parts(
-                    Vec3::new(x, y, PEG_Z),
-                    Quat::from_rotation_x(core::f32::consts::FRAC_PI_2),
-                ))
+                .position(Pose::from_parts(Vec3::new(x, y, PEG_Z), Quat::from_rotation_x(core::f32::consts::FRAC_PI_2)))
                 .friction(FRICTION),
         );
     }
@@ -149,7 +146,10 @@ mod tests {
         let mut r = 0.0;
         while r < 0.1 {
             let at = Pose::from_parts(r * dir, Quat::IDENTITY);
-            if rapier3d::parry::query::intersection_test(&Pose::IDENTITY, block.shape(), &at, &peg).unwrap().intersecting {
+            if rapier3d::parry::query::intersection_test(&Pose::IDENTITY, block.shape(), &at, &peg)
+                .unwrap()
+                .intersecting
+            {
                 return r;
             }
             r += 0.0001;

@@ -73,9 +73,7 @@ pub fn new_world() -> PhysicsWorld {
 /// A fixed box given by its centre and full size.
 pub fn fixed_box(world: &mut PhysicsWorld, centre: Vec3, size: Vec3) -> ColliderHandle {
     let half = size / 2.0;
-    world.colliders.insert(
-        ColliderBuilder::cuboid(half.x, half.y, half.z).translation(centre).friction(FRICTION),
-    )
+    world.colliders.insert(ColliderBuilder::cuboid(half.x, half.y, half.z).translation(centre).friction(FRICTION))
 }
 
 /// A dynamic body at `pose` with one collider of the given shape and mass.
@@ -86,11 +84,7 @@ pub fn dynamic_body(
     mass: f32,
 ) -> (RigidBodyHandle, ColliderHandle) {
     let body = world.bodies.insert(RigidBodyBuilder::dynamic().pose(pose).ccd_enabled(true));
-    let collider = world.colliders.insert_with_parent(
-        collider.mass(mass).friction(FRICTION),
-        body,
-        &mut world.bodies,
-    );
+    let collider = world.colliders.insert_with_parent(collider.mass(mass).friction(FRICTION), body, &mut world.bodies);
     (body, collider)
 }
 
@@ -139,11 +133,7 @@ impl Scene {
             o.extend_from_slice(&p.translation.to_array());
             o.extend_from_slice(&pybullet_euler(p.rotation));
         }
-        GoalObs {
-            observation: o,
-            achieved_goal: self.achieved_goal().to_array(),
-            desired_goal: self.goal.to_array(),
-        }
+        GoalObs { observation: o, achieved_goal: self.achieved_goal().to_array(), desired_goal: self.goal.to_array() }
     }
 
     /// One env step: per arm (in order) release on an open command, then the grasp test on
@@ -206,9 +196,7 @@ impl Scene {
     pub fn weld_to(&mut self, i: usize) {
         let wrist = self.arms[i].wrist_pose();
         let object = self.object_pose();
-        let joint = FixedJointBuilder::new()
-            .local_frame1(Pose::IDENTITY)
-            .local_frame2(object.inverse() * wrist);
+        let joint = FixedJointBuilder::new().local_frame1(Pose::IDENTITY).local_frame2(object.inverse() * wrist);
         let h = self.world.impulse_joints.insert(self.arms[i].wrist, self.object, joint, true);
         self.weld = Some((i, h));
     }

@@ -46,7 +46,11 @@ pub fn build(world: &mut PhysicsWorld, pad: bool) -> f32 {
         // plate's top keeps every contact below it pointing up: SurRoL's table under the tray
         // is level with the plate to within 1.5 mm. The thin plate stays for the view.
         let top = plate_centre + plate_half;
-        world.colliders.insert(ColliderBuilder::new(SharedShape::halfspace(Vec3::Z)).translation(Vec3::new(cx, cy, top)).friction(FRICTION));
+        world.colliders.insert(
+            ColliderBuilder::new(SharedShape::halfspace(Vec3::Z))
+                .translation(Vec3::new(cx, cy, top))
+                .friction(FRICTION),
+        );
         top
     }
 }

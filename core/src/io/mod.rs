@@ -20,8 +20,7 @@ pub fn write_f32_tensors(
         .zip(&bytes)
         .map(|((name, shape, _), b)| Ok((*name, TensorView::new(Dtype::F32, shape.clone(), b)?)))
         .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()?;
-    let meta: HashMap<String, String> =
-        metadata.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
+    let meta: HashMap<String, String> = metadata.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
     let raw = safetensors::serialize(views, Some(meta))?;
     Ok(canonical_header(raw))
 }
@@ -78,11 +77,7 @@ pub(crate) fn check_header(
 }
 
 /// Reads a tensor's f32 values, checking its dtype and shape.
-pub(crate) fn read_f32(
-    st: &SafeTensors<'_>,
-    name: &str,
-    expected_shape: &[usize],
-) -> Result<Vec<f32>, TensorError> {
+pub(crate) fn read_f32(st: &SafeTensors<'_>, name: &str, expected_shape: &[usize]) -> Result<Vec<f32>, TensorError> {
     let view = st.tensor(name).map_err(|_| TensorError::Missing(name.to_string()))?;
     if view.dtype() != Dtype::F32 {
         return Err(TensorError::Dtype { name: name.to_string(), found: format!("{:?}", view.dtype()) });
@@ -94,11 +89,8 @@ pub(crate) fn read_f32(
             found: view.shape().to_vec(),
         });
     }
-    let values: Vec<f32> = view
-        .data()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes(c.try_into().expect("4-byte chunk")))
-        .collect();
+    let values: Vec<f32> =
+        view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4-byte chunk"))).collect();
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
         return Err(TensorError::NotFinite { name: name.to_string(), index: i });
     }

@@ -3,7 +3,6 @@
 //! already floored; input = clip((x - mean) / std, -5, 5)), and metadata naming the format
 //! and version, task, method, dims, hidden sizes, activation, steps and seed.
 
-
 use super::{check_header, open, read_f32, write_f32_tensors, HeaderProblem, TensorError};
 use crate::env::{Task, GOAL_DIM};
 use crate::learn::policy::{Dense, Policy, PolicyInfo};
@@ -94,7 +93,9 @@ pub fn from_bytes(bytes: &[u8], expected: Task) -> Result<Policy, PolicyFileErro
     }
     let std_ok = |name: &str, v: Vec<f32>| -> Result<Vec<f32>, PolicyFileError> {
         match v.iter().position(|s| *s <= 0.0) {
-            Some(index) => Err(PolicyFileError::Metadata { key: "std", detail: format!("{name}[{index}] is not positive") }),
+            Some(index) => {
+                Err(PolicyFileError::Metadata { key: "std", detail: format!("{name}[{index}] is not positive") })
+            }
             None => Ok(v),
         }
     };

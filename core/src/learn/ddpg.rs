@@ -67,7 +67,12 @@ pub(crate) struct BatchTensors {
 
 impl BatchTensors {
     /// `inputs` normalises (observations, goals) into network rows.
-    pub fn new(batch: Batch, task: Task, inputs: impl Fn(&[f32], &[f32]) -> Vec<f32>, device: &Device) -> Result<BatchTensors> {
+    pub fn new(
+        batch: Batch,
+        task: Task,
+        inputs: impl Fn(&[f32], &[f32]) -> Vec<f32>,
+        device: &Device,
+    ) -> Result<BatchTensors> {
         let n = batch.rewards.len();
         let (d, a_dim) = (task.obs_dim() + GOAL_DIM, task.act_dim());
         let s_rows = inputs(&batch.obs, &batch.goal);
@@ -106,11 +111,15 @@ impl Ddpg {
             return Err(LearnError::Config(format!("{method} is not a DDPG-backbone method")));
         }
         match (method.guidance(), &demos) {
-            (Guidance::None, _) | (Guidance::StateOnly, LearnerDemos::States(_)) | (Guidance::Actions, LearnerDemos::Actions(_)) => {}
+            (Guidance::None, _)
+            | (Guidance::StateOnly, LearnerDemos::States(_))
+            | (Guidance::Actions, LearnerDemos::Actions(_)) => {}
             (_, LearnerDemos::None) => return Err(LearnError::NeedsDemos(method)),
             (Guidance::Actions, LearnerDemos::States(_)) => return Err(LearnError::DemoActionsNeeded(method)),
             (Guidance::StateOnly, LearnerDemos::Actions(_)) => {
-                return Err(LearnError::Config(format!("{method} is state-only: build it from the state-only view of the demos")))
+                return Err(LearnError::Config(format!(
+                    "{method} is state-only: build it from the state-only view of the demos"
+                )))
             }
         }
         if let Some(found) = demos.task().filter(|_| method.uses_demos()) {
@@ -160,7 +169,9 @@ impl Ddpg {
                     labels: SsilLabels::new(d, &cfg.ssil, obs_norm, goal_norm),
                     critic: method == Method::AcSsil,
                 },
-                Method::AcStd => Imitation::Std { distances: TransitionDistances::new(d, &cfg.ssil, obs_norm, goal_norm) },
+                Method::AcStd => {
+                    Imitation::Std { distances: TransitionDistances::new(d, &cfg.ssil, obs_norm, goal_norm) }
+                }
                 _ => unreachable!("the state-only methods"),
             },
             LearnerDemos::Actions(set) => {
@@ -273,7 +284,13 @@ impl Ddpg {
 
     /// One gradient iteration of the method: for every method a critic step and an actor step
     /// on a replay batch, then Polyak on both targets.
-    pub fn update(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, now: &dyn Fn() -> f64) -> Result<UpdateStats> {
+    pub fn update(
+        &mut self,
+        replay: &Replay,
+        rng: &mut Rng32,
+        env_step: u64,
+        now: &dyn Fn() -> f64,
+    ) -> Result<UpdateStats> {
         match &self.imitation {
             Imitation::None | Imitation::Ssil { .. } => self.update_ssil(replay, rng, env_step, now),
             Imitation::DemoBatch { q_filter, .. } => {
@@ -335,7 +352,13 @@ impl Ddpg {
     }
 
     /// Base AC, Actor-SSIL and AC-SSIL.
-    fn update_ssil(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, now: &dyn Fn() -> f64) -> Result<UpdateStats> {
+    fn update_ssil(
+        &mut self,
+        replay: &Replay,
+        rng: &mut Rng32,
+        env_step: u64,
+        now: &dyn Fn() -> f64,
+    ) -> Result<UpdateStats> {
         let cfg = &self.cfg;
         let alpha = cfg.ssil.ssil_weight as f64;
         let (ssil_actor, ssil_critic) = match &self.imitation {
@@ -351,11 +374,20 @@ impl Ddpg {
             .into_iter()
             .filter_map(|(used, rows)| used.then_some(rows.as_slice()))
             .collect();
-        let (mut label_sets, knn_seconds) = if wanted.is_empty() { (vec![], 0.0) } else { self.pseudo_labels(&wanted, now)? };
+        let (mut label_sets, knn_seconds) =
+            if wanted.is_empty() { (vec![], 0.0) } else { self.pseudo_labels(&wanted, now)? };
         let labels = if ssil_actor { label_sets.pop() } else { None };
         let labels2 = if ssil_critic { label_sets.pop() } else { None };
         let clip = if ssil_critic { cfg.ssil.critic_clip } else { cfg.ddpg.clip_return };
-        let y = critic_target(&b.r, &q2, labels2.as_ref().map(|l| (&a2, l)), cfg.ddpg.gamma, alpha, clip, cfg.ssil.distance)?;
+        let y = critic_target(
+            &b.r,
+            &q2,
+            labels2.as_ref().map(|l| (&a2, l)),
+            cfg.ddpg.gamma,
+            alpha,
+            clip,
+            cfg.ssil.distance,
+        )?;
         let critic_loss = self.critic_step(&b.s, &b.a, &y, env_step)?;
 
         // Actor, eq. 8: -mean Q(s, π(s)) + α mean d(π(s), a_SSIL(s)) + λ mean π(s)².
@@ -364,7 +396,13 @@ impl Ddpg {
         let ssil_distance = terms.ssil_distance.map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
         let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
         self.polyak()?;
-        Ok(UpdateStats { critic_loss, actor_loss, q_mean: terms.q_mean.to_scalar::<f32>()?, ssil_distance, knn_seconds })
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            q_mean: terms.q_mean.to_scalar::<f32>()?,
+            ssil_distance,
+            knn_seconds,
+        })
     }
 
     /// Base AC's critic step on `b` (y = clamp(r + γ Q'(s', π'(s')), -clip_return, 0)).
@@ -379,7 +417,13 @@ impl Ddpg {
     /// critic step, then an actor step with -mean[Q - w m d(π(s_E), a_E)] + λ mean π²,
     /// m the Q-filter by the target critic (DDPGBC) or 1 (CoL); (c) Polyak. Losses and Q are
     /// (a)'s, as the DEX code logs them.
-    fn update_demo_batch(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, use_q_filter: bool) -> Result<UpdateStats> {
+    fn update_demo_batch(
+        &mut self,
+        replay: &Replay,
+        rng: &mut Rng32,
+        env_step: u64,
+        use_q_filter: bool,
+    ) -> Result<UpdateStats> {
         let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
         let b = self.tensors(replay.sample(bs, p, rng))?;
         let critic_loss = self.base_critic_step(&b, env_step)?;
@@ -402,7 +446,13 @@ impl Ddpg {
         let ssil_distance = bc.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
         self.actor_step(&bc.total, "demo actor loss", env_step)?;
         self.polyak()?;
-        Ok(UpdateStats { critic_loss, actor_loss, q_mean: terms.q_mean.to_scalar::<f32>()?, ssil_distance, knn_seconds: 0.0 })
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            q_mean: terms.q_mean.to_scalar::<f32>()?,
+            ssil_distance,
+            knn_seconds: 0.0,
+        })
     }
 
     /// AC-BC: Base AC's critic step; one actor step on Base AC's loss over the replay batch
@@ -454,12 +504,24 @@ impl Ddpg {
         let ssil_distance = terms.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
         let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
         self.polyak()?;
-        Ok(UpdateStats { critic_loss, actor_loss, q_mean: terms.q_mean.to_scalar::<f32>()?, ssil_distance, knn_seconds: 0.0 })
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            q_mean: terms.q_mean.to_scalar::<f32>()?,
+            ssil_distance,
+            knn_seconds: 0.0,
+        })
     }
 
     /// AC-STD (`ac-ssil.md`): y = clamp(r + γ Q'(s', π'(s')) - α d_STD, -critic_clip, 0);
     /// the actor is Base AC's.
-    fn update_std(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, now: &dyn Fn() -> f64) -> Result<UpdateStats> {
+    fn update_std(
+        &mut self,
+        replay: &Replay,
+        rng: &mut Rng32,
+        env_step: u64,
+        now: &dyn Fn() -> f64,
+    ) -> Result<UpdateStats> {
         let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
         let b = self.tensors(replay.sample(bs, p, rng))?;
         let Imitation::Std { distances } = &self.imitation else { unreachable!("update_std is AC-STD's") };
@@ -475,6 +537,12 @@ impl Ddpg {
         let terms = actor_loss(&q_pi, &pi, None, l2, 0.0, DEX_DISTANCE)?;
         let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
         self.polyak()?;
-        Ok(UpdateStats { critic_loss, actor_loss, q_mean: terms.q_mean.to_scalar::<f32>()?, ssil_distance, knn_seconds })
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            q_mean: terms.q_mean.to_scalar::<f32>()?,
+            ssil_distance,
+            knn_seconds,
+        })
     }
 }

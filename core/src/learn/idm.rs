@@ -48,7 +48,9 @@ pub struct IdmStats {
 fn jaw_readings(task: Task) -> Vec<usize> {
     let layout = task.observation_layout();
     (1..=task.arms())
-        .map(|arm| layout.iter().position(|name| *name == format!("psm{arm}.jaw")).expect("every arm has a jaw reading"))
+        .map(|arm| {
+            layout.iter().position(|name| *name == format!("psm{arm}.jaw")).expect("every arm has a jaw reading")
+        })
         .collect()
 }
 
@@ -80,7 +82,9 @@ pub struct InverseDynamics {
 impl InverseDynamics {
     pub fn new(task: Task, cfg: &IdmConfig, seed: u64) -> Result<InverseDynamics> {
         if cfg.hidden == 0 || cfg.batch_size == 0 || cfg.relabel_every_episodes == 0 {
-            return Err(LearnError::Config("idm.hidden, idm.batch_size and idm.relabel_every_episodes must be at least 1".into()));
+            return Err(LearnError::Config(
+                "idm.hidden, idm.batch_size and idm.relabel_every_episodes must be at least 1".into(),
+            ));
         }
         let (o, a) = (task.obs_dim(), task.act_dim());
         let mut sizes = vec![o + 2 * task.arms()];
@@ -104,7 +108,8 @@ impl InverseDynamics {
     /// Adds an agent episode's 50 step changes to the normaliser.
     pub fn observe(&mut self, ep: &Episode) {
         let o = self.task.obs_dim();
-        let deltas: Vec<f32> = ep.obs.windows(2 * o).step_by(o).flat_map(|w| (0..o).map(move |i| w[o + i] - w[i])).collect();
+        let deltas: Vec<f32> =
+            ep.obs.windows(2 * o).step_by(o).flat_map(|w| (0..o).map(move |i| w[o + i] - w[i])).collect();
         self.delta_norm.update(&deltas);
     }
 
@@ -152,7 +157,8 @@ impl InverseDynamics {
             return Ok(None);
         }
         let (o, a, n) = (self.task.obs_dim(), self.task.act_dim(), self.cfg.batch_size);
-        let (mut obs, mut next, mut actions) = (Vec::with_capacity(n * o), Vec::with_capacity(n * o), Vec::with_capacity(n * a));
+        let (mut obs, mut next, mut actions) =
+            (Vec::with_capacity(n * o), Vec::with_capacity(n * o), Vec::with_capacity(n * a));
         for _ in 0..n {
             let e = slots[self.rng.below(slots.len() as u32) as usize];
             let t = self.rng.below(T as u32) as usize;
@@ -376,7 +382,9 @@ mod tests {
         let o = 19;
         let got = idm.predict(&test.obs[..T * o], &test.obs[o..]).unwrap();
         let want = idm.targets(&test.actions);
-        let maes: Vec<f32> = (0..4).map(|dim| (0..T).map(|t| (got[t * 5 + dim] - want[t * 5 + dim]).abs()).sum::<f32>() / T as f32).collect();
+        let maes: Vec<f32> = (0..4)
+            .map(|dim| (0..T).map(|t| (got[t * 5 + dim] - want[t * 5 + dim]).abs()).sum::<f32>() / T as f32)
+            .collect();
         for (dim, mae) in maes.iter().enumerate() {
             assert!(*mae < 0.03, "dim {dim}: mean error {mae}");
         }

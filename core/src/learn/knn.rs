@@ -99,7 +99,8 @@ impl Matcher {
         };
         let gemm = (backend == KnnBackend::Gemm && !keys.is_empty())
             .then(|| {
-                let t = candle_core::Tensor::from_slice(&keys, (keys.len() / dim, dim), &candle_core::Device::Cpu).ok()?;
+                let t =
+                    candle_core::Tensor::from_slice(&keys, (keys.len() / dim, dim), &candle_core::Device::Cpu).ok()?;
                 let norms = keys.chunks_exact(dim).map(|k| k.iter().map(|v| v * v).sum()).collect();
                 Some((t, norms))
             })
@@ -114,11 +115,13 @@ impl Matcher {
         };
         let b = queries.len() / self.dim;
         let exhaustive = || queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
-        let scores = candle_core::Tensor::from_slice(queries, (b, self.dim), keys.device()).and_then(|q| q.matmul(&keys.t()?));
+        let scores =
+            candle_core::Tensor::from_slice(queries, (b, self.dim), keys.device()).and_then(|q| q.matmul(&keys.t()?));
         let Ok(scores) = scores else { return exhaustive() };
         // Read the product where it lies rather than copying its b x keys floats out.
         let (storage, layout) = scores.storage_and_layout();
-        let (candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)), Some((start, end))) = (&*storage, layout.contiguous_offsets())
+        let (candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)), Some((start, end))) =
+            (&*storage, layout.contiguous_offsets())
         else {
             return exhaustive();
         };

@@ -122,7 +122,12 @@ pub struct TransitionDistances {
 }
 
 impl TransitionDistances {
-    pub fn new(demos: StateDemos, cfg: &SsilConfig, obs_norm: &Normalizer, goal_norm: &Normalizer) -> TransitionDistances {
+    pub fn new(
+        demos: StateDemos,
+        cfg: &SsilConfig,
+        obs_norm: &Normalizer,
+        goal_norm: &Normalizer,
+    ) -> TransitionDistances {
         let matcher = transition_matcher(&demos, cfg, obs_norm, goal_norm);
         TransitionDistances { demos, matcher, cfg: cfg.clone() }
     }

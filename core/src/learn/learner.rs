@@ -174,7 +174,13 @@ impl Learner {
         }
     }
 
-    pub fn update(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64, now: &dyn Fn() -> f64) -> Result<UpdateStats> {
+    pub fn update(
+        &mut self,
+        replay: &Replay,
+        rng: &mut Rng32,
+        env_step: u64,
+        now: &dyn Fn() -> f64,
+    ) -> Result<UpdateStats> {
         match self {
             Learner::Ddpg(l) => l.update(replay, rng, env_step, now),
             Learner::Sac(l) => l.update(replay, rng, env_step),

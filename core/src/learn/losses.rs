@@ -100,16 +100,25 @@ pub fn demo_actor_loss(
 /// query row, the `k` keys nearest by Euclidean distance d_j, weights softmin(d) =
 /// exp(-d_j) / Σ exp(-d_i) over those k, and the weighted mean of their `values`.
 /// Rows are flat: `dim` per query and key, `a_dim` per value. Returns [queries, a_dim].
-pub fn softmin_propagate(queries: &[f32], keys: &[f32], values: &[f32], dim: usize, a_dim: usize, k: usize) -> Vec<f32> {
+pub fn softmin_propagate(
+    queries: &[f32],
+    keys: &[f32],
+    values: &[f32],
+    dim: usize,
+    a_dim: usize,
+    k: usize,
+) -> Vec<f32> {
     let n_keys = keys.len() / dim;
     let k = k.min(n_keys);
     let mut out = Vec::with_capacity(queries.len() / dim * a_dim);
     let mut dist: Vec<(f32, usize)> = Vec::with_capacity(n_keys);
     for q in queries.chunks_exact(dim) {
         dist.clear();
-        dist.extend(keys.chunks_exact(dim).enumerate().map(|(j, key)| {
-            (key.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>().sqrt(), j)
-        }));
+        dist.extend(
+            keys.chunks_exact(dim)
+                .enumerate()
+                .map(|(j, key)| (key.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>().sqrt(), j)),
+        );
         if k == 0 {
             out.extend(std::iter::repeat_n(0.0, a_dim));
             continue;

@@ -19,9 +19,7 @@ impl Mlp {
         for w in sizes.windows(2) {
             let (fan_in, fan_out) = (w[0], w[1]);
             let bound = 1.0 / (fan_in as f32).sqrt();
-            let draw = |n: usize, rng: &mut Rng32| -> Vec<f32> {
-                (0..n).map(|_| rng.uniform(-bound, bound)).collect()
-            };
+            let draw = |n: usize, rng: &mut Rng32| -> Vec<f32> { (0..n).map(|_| rng.uniform(-bound, bound)).collect() };
             let weight = Tensor::from_vec(draw(fan_in * fan_out, rng), (fan_out, fan_in), device)?;
             let bias = Tensor::from_vec(draw(fan_out, rng), fan_out, device)?;
             layers.push((Var::from_tensor(&weight)?, Var::from_tensor(&bias)?));
@@ -58,7 +56,9 @@ impl Mlp {
         let mut h = x.clone();
         let last = self.layers.len() - 1;
         for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.apply_op2(&param(w.as_tensor()), Linear)?.apply_op2(&param(b.as_tensor()), BiasAdd { relu: false })?;
+            h = h
+                .apply_op2(&param(w.as_tensor()), Linear)?
+                .apply_op2(&param(b.as_tensor()), BiasAdd { relu: false })?;
             if i < last {
                 h = h.tanh()?;
             }
@@ -70,7 +70,9 @@ impl Mlp {
         let mut h = x.clone();
         let last = self.layers.len() - 1;
         for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.apply_op2(&param(w.as_tensor()), Linear)?.apply_op2(&param(b.as_tensor()), BiasAdd { relu: i < last })?;
+            h = h
+                .apply_op2(&param(w.as_tensor()), Linear)?
+                .apply_op2(&param(b.as_tensor()), BiasAdd { relu: i < last })?;
         }
         Ok(h)
     }
@@ -83,7 +85,8 @@ impl Mlp {
     pub fn polyak_from(&self, source: &Mlp, tau: f64) -> Result<()> {
         let (keep, take) = ((1.0 - tau) as f32, tau as f32);
         for (t, s) in self.vars().iter().zip(source.vars()) {
-            t.as_tensor().inplace_op2(s.as_tensor(), &Map2("polyak", |t, s| affine(t, keep, 0.0) + affine(s, take, 0.0)))?;
+            t.as_tensor()
+                .inplace_op2(s.as_tensor(), &Map2("polyak", |t, s| affine(t, keep, 0.0) + affine(s, take, 0.0)))?;
         }
         Ok(())
     }
@@ -208,7 +211,8 @@ mod tests {
                 let theta = Tensor::from_slice(&params[i], var.shape(), &dev).unwrap();
                 m[i] = ((&m[i] * 0.9).unwrap() + (g * (1.0 - 0.9)).unwrap()).unwrap();
                 v[i] = ((&v[i] * 0.999).unwrap() + (g.sqr().unwrap() * (1.0 - 0.999)).unwrap()).unwrap();
-                let step = ((&m[i] * scale_m).unwrap() / ((&v[i] * scale_v).unwrap().sqrt().unwrap() + 1e-8).unwrap()).unwrap();
+                let step = ((&m[i] * scale_m).unwrap() / ((&v[i] * scale_v).unwrap().sqrt().unwrap() + 1e-8).unwrap())
+                    .unwrap();
                 params[i] = (theta - (step * 1e-3).unwrap()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
                 let tp = Tensor::from_slice(&target_params[i], var.shape(), &dev).unwrap();
                 let sp = Tensor::from_slice(&params[i], var.shape(), &dev).unwrap();

@@ -52,7 +52,15 @@ impl<F: Fn(f32, f32, f32) -> f32> InplaceOp3 for Map3<F> {
         self.0
     }
 
-    fn cpu_fwd(&self, dst: &mut CpuStorage, dl: &Layout, a: &CpuStorage, al: &Layout, b: &CpuStorage, bl: &Layout) -> Result<()> {
+    fn cpu_fwd(
+        &self,
+        dst: &mut CpuStorage,
+        dl: &Layout,
+        a: &CpuStorage,
+        al: &Layout,
+        b: &CpuStorage,
+        bl: &Layout,
+    ) -> Result<()> {
         let dst = f32_values_mut(dst, dl, self.0)?;
         let (a, b) = (f32_values(a, al, self.0)?, f32_values(b, bl, self.0)?);
         if dst.len() != a.len() || dst.len() != b.len() {
@@ -62,7 +70,6 @@ impl<F: Fn(f32, f32, f32) -> f32> InplaceOp3 for Map3<F> {
         Ok(())
     }
 }
-
 
 /// x·Wᵀ for x of [rows, in] and W of [out, in] (PyTorch's layout), by the same GEMM call as
 /// candle's `x.matmul(&w.t())`. Backward gives dW = gradᵀ·x directly in W's layout (candle
@@ -141,8 +148,17 @@ impl CustomOp3 for ReluMask {
         "relu-mask"
     }
 
-    fn cpu_fwd(&self, h: &CpuStorage, hl: &Layout, b: &CpuStorage, bl: &Layout, g: &CpuStorage, gl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (h, b, g) = (f32_values(h, hl, "relu-mask")?, f32_values(b, bl, "relu-mask")?, f32_values(g, gl, "relu-mask")?);
+    fn cpu_fwd(
+        &self,
+        h: &CpuStorage,
+        hl: &Layout,
+        b: &CpuStorage,
+        bl: &Layout,
+        g: &CpuStorage,
+        gl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (h, b, g) =
+            (f32_values(h, hl, "relu-mask")?, f32_values(b, bl, "relu-mask")?, f32_values(g, gl, "relu-mask")?);
         let cols = bias_cols(hl, b.len())?;
         if g.len() != h.len() {
             candle_core::bail!("relu-mask: gradient of {} for {} values", g.len(), h.len());
@@ -198,7 +214,12 @@ mod tests {
         let upstream = Tensor::from_vec(draw(rows * cols), (rows, cols), &dev).unwrap();
         for relu in [true, false] {
             let h = x.as_tensor().matmul(&w.as_tensor().t().unwrap()).unwrap();
-            let fused = x.as_tensor().apply_op2(w.as_tensor(), Linear).unwrap().apply_op2(b.as_tensor(), BiasAdd { relu }).unwrap();
+            let fused = x
+                .as_tensor()
+                .apply_op2(w.as_tensor(), Linear)
+                .unwrap()
+                .apply_op2(b.as_tensor(), BiasAdd { relu })
+                .unwrap();
             let mut plain = h.broadcast_add(b.as_tensor()).unwrap();
             if relu {
                 plain = plain.relu().unwrap();
@@ -208,7 +229,10 @@ mod tests {
             let gp = (&plain * &upstream).unwrap().sum_all().unwrap().backward().unwrap();
             for v in [&x, &w, &b] {
                 let (f, p) = (gf.get(v).unwrap(), gp.get(v).unwrap());
-                assert_eq!(f.flatten_all().unwrap().to_vec1::<f32>().unwrap(), p.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+                assert_eq!(
+                    f.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                    p.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+                );
             }
         }
     }

@@ -103,7 +103,18 @@ impl Replay {
     /// `capacity_transitions` / 50 episodes.
     pub fn new(task: Task, capacity_transitions: usize) -> Replay {
         let capacity = (capacity_transitions / T).max(1);
-        Replay { task, capacity, size: 0, stored: 0, pinned: 0, demo: vec![], obs: vec![], ag: vec![], g: vec![], actions: vec![] }
+        Replay {
+            task,
+            capacity,
+            size: 0,
+            stored: 0,
+            pinned: 0,
+            demo: vec![],
+            obs: vec![],
+            ag: vec![],
+            g: vec![],
+            actions: vec![],
+        }
     }
 
     fn dims(&self) -> (usize, usize) {
@@ -187,7 +198,8 @@ impl Replay {
         let mut replay = Replay::new(set.task, set.episodes.max(1) * T);
         let mut unused = Rng32::from_seed(0); // no slot is ever replaced: capacity = episodes
         for e in 0..set.episodes {
-            let mut ep = Episode::from_demo_arrays(set.task, &set.observation, &set.achieved_goal, &set.desired_goal, e);
+            let mut ep =
+                Episode::from_demo_arrays(set.task, &set.observation, &set.achieved_goal, &set.desired_goal, e);
             ep.actions = actions[e * T * a..(e + 1) * T * a].to_vec();
             replay.store(&ep, &mut unused);
         }

@@ -58,7 +58,11 @@ impl Sac {
             (Method::Amp, LearnerDemos::States(d)) => (Replay::from_demo_states(&d), d),
             (_, LearnerDemos::None) => return Err(LearnError::NeedsDemos(cfg.method)),
             (Method::Awac, _) => return Err(LearnError::DemoActionsNeeded(cfg.method)),
-            (m, _) => return Err(LearnError::Config(format!("{m} takes the demos through its own view (LearnerDemos::for_method)"))),
+            (m, _) => {
+                return Err(LearnError::Config(format!(
+                    "{m} takes the demos through its own view (LearnerDemos::for_method)"
+                )))
+            }
         };
         if states.task != task {
             return Err(LearnError::DemoTask { expected: task, found: states.task });
@@ -160,7 +164,8 @@ impl Sac {
 
     /// Every optimiser by name (their moments are in `params`, their step counts in checkpoints).
     pub fn optimizers(&self) -> Vec<(&'static str, &Adam)> {
-        let mut all = vec![("actor_opt", &self.actor_opt), ("critic_opt", &self.critic_opt), ("alpha_opt", &self.alpha_opt)];
+        let mut all =
+            vec![("actor_opt", &self.actor_opt), ("critic_opt", &self.critic_opt), ("alpha_opt", &self.alpha_opt)];
         if let SacMethod::Amp { disc_opt, .. } = &self.method {
             all.push(("disc_opt", disc_opt));
         }
@@ -205,8 +210,13 @@ impl Sac {
 
     fn q_pair(&self, s: &Tensor, a: &Tensor, target: bool, frozen: bool) -> Result<(Tensor, Tensor)> {
         let x = Tensor::cat(&[s, a], 1)?;
-        let (c1, c2) = if target { (&self.critic1_target, &self.critic2_target) } else { (&self.critic1, &self.critic2) };
-        Ok(if frozen || target { (c1.forward_frozen(&x)?, c2.forward_frozen(&x)?) } else { (c1.forward(&x)?, c2.forward(&x)?) })
+        let (c1, c2) =
+            if target { (&self.critic1_target, &self.critic2_target) } else { (&self.critic1, &self.critic2) };
+        Ok(if frozen || target {
+            (c1.forward_frozen(&x)?, c2.forward_frozen(&x)?)
+        } else {
+            (c1.forward(&x)?, c2.forward(&x)?)
+        })
     }
 
     /// What runs once before the first gradient iteration: AWAC's offline phase
@@ -246,7 +256,8 @@ impl Sac {
         let mix = Tensor::from_vec(mix, (bs, 1), &self.device)?;
         let x_hat = (s_e.broadcast_mul(&mix)? + s_p.broadcast_mul(&(1.0 - &mix)?)?)?;
         let SacMethod::Amp { disc, disc_opt, .. } = &mut self.method else { unreachable!("AMP only") };
-        let loss = crate::learn::losses::amp_discriminator_loss(disc, &s_e, &s_p, &x_hat, self.cfg.amp.gradient_penalty)?;
+        let loss =
+            crate::learn::losses::amp_discriminator_loss(disc, &s_e, &s_p, &x_hat, self.cfg.amp.gradient_penalty)?;
         let value = finite("discriminator loss", loss.to_scalar::<f32>()?, env_step)?;
         disc_opt.step(&loss.backward()?)?;
         Ok(value)
@@ -256,7 +267,8 @@ impl Sac {
     /// on both critic targets.
     pub fn update(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64) -> Result<UpdateStats> {
         let batch = replay.sample(self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, rng);
-        let BatchTensors { s, a, mut r, s2, .. } = BatchTensors::new(batch, self.task(), |o, g| self.inputs(o, g), &self.device)?;
+        let BatchTensors { s, a, mut r, s2, .. } =
+            BatchTensors::new(batch, self.task(), |o, g| self.inputs(o, g), &self.device)?;
         let gamma = self.cfg.ddpg.gamma as f64;
         let alpha = self.alpha()?;
         let awac = matches!(self.method, SacMethod::Awac { .. });
@@ -282,11 +294,18 @@ impl Sac {
         let critic_loss_v = finite("critic loss", critic_loss.to_scalar::<f32>()?, env_step)?;
         self.critic_opt.step(&critic_loss.backward()?)?;
 
-        let (actor_loss_v, q_mean) = if awac { self.awac_actor_step(&s, &a, rng, env_step)? } else { self.sac_actor_step(&s, rng, env_step)? };
+        let (actor_loss_v, q_mean) =
+            if awac { self.awac_actor_step(&s, &a, rng, env_step)? } else { self.sac_actor_step(&s, rng, env_step)? };
         for (target, source) in [(&self.critic1_target, &self.critic1), (&self.critic2_target, &self.critic2)] {
             target.polyak_from(source, self.cfg.ddpg.tau)?;
         }
-        Ok(UpdateStats { critic_loss: critic_loss_v, actor_loss: actor_loss_v, q_mean, ssil_distance: 0.0, knn_seconds: 0.0 })
+        Ok(UpdateStats {
+            critic_loss: critic_loss_v,
+            actor_loss: actor_loss_v,
+            q_mean,
+            ssil_distance: 0.0,
+            knn_seconds: 0.0,
+        })
     }
 
     /// SAC's actor: mean(α log π(ã|s) - min Q(s, ã)) + λ mean ã², ã ~ π; then the temperature:
@@ -297,11 +316,14 @@ impl Sac {
         let (q1, q2) = self.q_pair(s, &pi, false, true)?;
         let q = q1.minimum(&q2)?;
         let q_mean = q.mean_all()?.to_scalar::<f32>()?;
-        let loss = (((&log_prob * alpha)? - q)?.mean_all()? + (pi.sqr()?.mean_all()? * self.cfg.ddpg.action_l2 as f64)?)?;
+        let loss =
+            (((&log_prob * alpha)? - q)?.mean_all()? + (pi.sqr()?.mean_all()? * self.cfg.ddpg.action_l2 as f64)?)?;
         let value = finite("actor loss", loss.to_scalar::<f32>()?, env_step)?;
         self.actor_opt.step(&loss.backward()?)?;
         let target_entropy = -(self.task().act_dim() as f64);
-        let alpha_loss = (self.log_alpha.as_tensor().exp()?.broadcast_mul(&((log_prob.detach() + target_entropy)? * -1.0)?)?).mean_all()?;
+        let alpha_loss =
+            (self.log_alpha.as_tensor().exp()?.broadcast_mul(&((log_prob.detach() + target_entropy)? * -1.0)?)?)
+                .mean_all()?;
         finite("temperature loss", alpha_loss.to_scalar::<f32>()?, env_step)?;
         self.alpha_opt.step(&alpha_loss.backward()?)?;
         Ok((value, q_mean))
@@ -322,7 +344,8 @@ impl Sac {
         let (p1, p2) = self.q_pair(s, &pi, false, true)?;
         let v = p1.minimum(&p2)?;
         let weights = awac_weights(&(&q_data - &v)?.detach(), self.cfg.awac.lambda)?;
-        let loss = ((log_prob * weights)?.sum_all()?.neg()? + (a.sqr()?.mean_all()? * self.cfg.ddpg.action_l2 as f64)?)?;
+        let loss =
+            ((log_prob * weights)?.sum_all()?.neg()? + (a.sqr()?.mean_all()? * self.cfg.ddpg.action_l2 as f64)?)?;
         let value = loss.to_scalar::<f32>()?;
         if value.is_nan() {
             return Ok((value, q_data.mean_all()?.to_scalar::<f32>()?));
@@ -339,7 +362,8 @@ pub fn explore_squashed(full: &Policy, obs: &[f32], goal: &[f32], rng: &mut Rng3
     let a = raw.len() / 2;
     (0..a)
         .map(|i| {
-            let log_std = (libm::tanhf(raw[a + i]) + 1.0) * (0.5 * (LOG_STD_MAX - LOG_STD_MIN) as f32) + LOG_STD_MIN as f32;
+            let log_std =
+                (libm::tanhf(raw[a + i]) + 1.0) * (0.5 * (LOG_STD_MAX - LOG_STD_MIN) as f32) + LOG_STD_MIN as f32;
             libm::tanhf(raw[i] + log_std.exp() * rng.normal())
         })
         .collect()

@@ -7,9 +7,9 @@ use crate::config::{Config, DemoReplay};
 use crate::demos::{DemoSet, LearnerDemos, StateDemos};
 use crate::env::{Env, MAX_STEPS};
 use crate::learn::ddpg::UpdateStats;
-use crate::learn::learner::Learner;
 use crate::learn::error::{LearnError, Result};
 use crate::learn::idm::{IdmStats, InverseDynamics};
+use crate::learn::learner::Learner;
 use crate::learn::replay::{Episode, Replay};
 use crate::seed::{stream, Rng32, Stream};
 
@@ -97,12 +97,16 @@ impl Trainer {
     /// the replay buffer before training, as DEX's `init_buffer` does.
     pub fn store_demo_transitions(&mut self, set: &DemoSet) -> Result<()> {
         if self.cfg().replay.demos != DemoReplay::Recorded {
-            return Err(LearnError::Config(format!("recorded demo actions are stored only under replay.demos = \"recorded\", not \"{}\"", self.cfg().replay.demos)));
+            return Err(LearnError::Config(format!(
+                "recorded demo actions are stored only under replay.demos = \"recorded\", not \"{}\"",
+                self.cfg().replay.demos
+            )));
         }
         let actions = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
         let a = set.task.act_dim();
         let episodes = (0..set.episodes).map(|e| {
-            let mut ep = Episode::from_demo_arrays(set.task, &set.observation, &set.achieved_goal, &set.desired_goal, e);
+            let mut ep =
+                Episode::from_demo_arrays(set.task, &set.observation, &set.achieved_goal, &set.desired_goal, e);
             ep.actions = actions[e * MAX_STEPS * a..(e + 1) * MAX_STEPS * a].to_vec();
             ep
         });
@@ -118,10 +122,14 @@ impl Trainer {
     /// the first gradient iteration.
     pub fn store_inferred_demos(&mut self, demos: &StateDemos) -> Result<()> {
         if self.idm.is_none() {
-            return Err(LearnError::Config(format!("inferred demo actions need replay.demos = \"inferred\", not \"{}\"", self.cfg().replay.demos)));
+            return Err(LearnError::Config(format!(
+                "inferred demo actions need replay.demos = \"inferred\", not \"{}\"",
+                self.cfg().replay.demos
+            )));
         }
         let zeros = vec![0.0; MAX_STEPS * demos.task.act_dim()];
-        let episodes = (0..demos.episodes).map(|e| Episode { actions: zeros.clone(), ..Episode::demo_states(demos, e) });
+        let episodes =
+            (0..demos.episodes).map(|e| Episode { actions: zeros.clone(), ..Episode::demo_states(demos, e) });
         self.store_demo_episodes(demos.task, episodes.collect())
     }
 
@@ -247,7 +255,10 @@ impl Trainer {
             }
         }
         if done > 0 {
-            out.idm = Some(IdmStats { loss: sum.loss / done as f32, jaw_sign_agreement: sum.jaw_sign_agreement / done as f32 });
+            out.idm = Some(IdmStats {
+                loss: sum.loss / done as f32,
+                jaw_sign_agreement: sum.jaw_sign_agreement / done as f32,
+            });
         }
         if relabel {
             let (labelled, change) = idm.label_demos(&mut self.replay)?;

@@ -7,6 +7,13 @@ pub fn metrics_without_clock(dir: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
     text.lines()
-        .map(|l| l.split(',').zip(&header).filter(|(_, h)| !h.starts_with("perf/")).map(|(v, _)| v).collect::<Vec<_>>().join(","))
+        .map(|l| {
+            l.split(',')
+                .zip(&header)
+                .filter(|(_, h)| !h.starts_with("perf/"))
+                .map(|(v, _)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
         .collect()
 }
