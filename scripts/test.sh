@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Every test: the native workspace tests, the core build for wasm32, the web crate's tests in
-# headless Chromium, and the playground end to end (playwright-core driving Debian's
-# Chromium). Ends with one summed "N passed, N failed" line.
+# Every test: formatting and lints (rustfmt; clippy, warnings as errors), the native workspace
+# tests, the core build for wasm32, the web crate's tests in headless Chromium, and the
+# playground end to end (playwright-core driving Debian's Chromium). Ends with one summed "N passed, N failed" line.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
@@ -18,6 +18,8 @@ run() {
   fi
 }
 
+run fmt cargo fmt --all --check
+run clippy cargo clippy --workspace --all-targets -- -D warnings
 run native cargo test --workspace
 # Debug info only bloats the wasm test module (and slows wasm-bindgen); both wasm steps use
 # the same settings so the second reuses the first's build of core.

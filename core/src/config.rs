@@ -370,6 +370,8 @@ impl Default for IdmConfig {
 /// Replay and hindsight relabelling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
+// `retired` is private to refuse a retired key with its own message, not to stop construction.
+#[allow(clippy::manual_non_exhaustive)]
 pub struct ReplayConfig {
     /// Capacity in transitions (whole episodes of 50).
     pub capacity: usize,

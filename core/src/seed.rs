@@ -32,6 +32,8 @@ pub enum Stream {
 }
 
 impl Stream {
+    // The tags spell the stream names in ASCII, so the digits group by byte, not by four.
+    #[allow(clippy::unusual_byte_groupings)]
     fn tag(self) -> u64 {
         match self {
             Stream::Env => 0x656e_76,

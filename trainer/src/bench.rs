@@ -107,6 +107,9 @@ fn bench_trainer(
     Ok((t, per_episode))
 }
 
+/// One k-NN search of a query row: (squared distance, key index) pairs.
+type Search<'a> = dyn Fn(&[f32]) -> Vec<(f32, usize)> + 'a;
+
 pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
     use acssil_core::config::Method;
     let methods = args.method.map(|m| vec![m]).unwrap_or_else(|| Method::ALL.to_vec());
@@ -118,7 +121,7 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
         // The per-episode work (AMP's discriminator steps) runs as often as in training, so
         // that its cost is spread over the iterations it precedes.
         let mut iteration = |t: &mut acssil_core::learn::trainer::Trainer, i: usize| -> anyhow::Result<f64> {
-            if i % per_episode == 0 {
+            if i.is_multiple_of(per_episode) {
                 t.learner.before_updates(&t.replay, &mut rng, 0)?;
             }
             Ok(t.learner.update(&t.replay, &mut rng, 0, &clock)?.knn_seconds)
@@ -163,7 +166,7 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
     let all_keys: Vec<f32> = (0..matcher.len()).flat_map(|i| matcher.key(i).to_vec()).collect();
     let gemm = acssil_core::learn::knn::Matcher::new(all_keys, dim, acssil_core::learn::knn::KnnBackend::Gemm);
     for (name, queries) in [("far", &rows), ("near", &near)] {
-        let time = |search: &dyn Fn(&[f32]) -> Vec<(f32, usize)>| {
+        let time = |search: &Search| {
             let reps = 20;
             let t0 = Instant::now();
             for _ in 0..reps {

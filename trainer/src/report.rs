@@ -47,7 +47,10 @@ const UNKNOWN_SCENE: &str = "—";
 
 /// Bootstrap resamples and their fixed seed, so the report's bytes repeat.
 const BOOTSTRAP_REPS: usize = 2000;
-const BOOTSTRAP_SEED: u64 = 0xac55_11;
+const BOOTSTRAP_SEED: u64 = 0x00ac_5511;
+
+/// Cells are ordered by task rank, then folder, config fingerprint and scene.
+type CellKey = (usize, PathBuf, String, String);
 
 struct Run {
     dir: PathBuf,
@@ -238,7 +241,7 @@ fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
         }
         keyed.push((config, folder, fingerprint, run));
     }
-    let mut by_key: BTreeMap<(usize, PathBuf, String, String), (Config, Vec<Run>)> = BTreeMap::new();
+    let mut by_key: BTreeMap<CellKey, (Config, Vec<Run>)> = BTreeMap::new();
     for (config, folder, fingerprint, run) in keyed {
         let task_rank = Task::ALL.iter().position(|t| *t == config.task).unwrap_or(0);
         let scenes = known_scenes.get(&(folder.clone(), fingerprint.clone()));
@@ -269,7 +272,7 @@ fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
 }
 
 /// The paper-protocol cell of a task and method with the most finished runs (ties: first label).
-fn table_cell<'a>(cells: &'a [Cell], task: Task, method: Method) -> Option<&'a Cell> {
+fn table_cell(cells: &[Cell], task: Task, method: Method) -> Option<&Cell> {
     let mut best: Option<&Cell> = None;
     for c in
         cells.iter().filter(|c| c.task == task && c.method == method && c.is_paper_protocol() && !c.finals().is_empty())

@@ -422,7 +422,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             window = Window::default();
         }
         let at_end = trainer.done();
-        if step % cfg.train.eval_every == 0 || (at_end && step % cfg.train.eval_every != 0) {
+        if step.is_multiple_of(cfg.train.eval_every) || at_end {
             let policy = trainer.learner.policy(step)?;
             // Every evaluated policy is kept, so that a curve's swings can be re-measured on
             // more episodes afterwards (`acssil eval --policy DIR/policies/step-N.safetensors`).

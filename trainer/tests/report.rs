@@ -14,6 +14,7 @@ const HEADER: &str = "step,episode,kind,train/success_rate,eval/success_rate,eva
 
 /// A run folder: a config of defaults but task, method, seed and `extra`; eval rows at 50K,
 /// 100K and 150K (or the first two only, unfinished) ending at `last`.
+#[allow(clippy::too_many_arguments)]
 fn run(root: &Path, folder: &str, task: &str, method: &str, seed: u64, extra: &str, last: f64, finished: bool) {
     let dir = root.join(folder).join(format!("s{seed}"));
     std::fs::create_dir_all(&dir).unwrap();

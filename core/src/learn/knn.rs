@@ -144,7 +144,8 @@ impl Matcher {
                 for (block_index, block) in distances.chunks(BLOCK).enumerate() {
                     if approx.len() == shortlist {
                         let least = block.iter().fold(f32::INFINITY, |m, &d| if d < m { d } else { m });
-                        if !(least < approx[shortlist - 1].0) {
+                        // Skips a block whose nearest is no nearer than the shortlist's farthest (or is NaN).
+                        if least.partial_cmp(&approx[shortlist - 1].0) != Some(std::cmp::Ordering::Less) {
                             continue;
                         }
                     }

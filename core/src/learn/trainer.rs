@@ -244,7 +244,7 @@ impl Trainer {
         let Some(idm) = &mut self.idm else { return Ok(()) };
         let cfg = &self.learner.cfg().idm;
         let steps = cfg.updates_per_episode + if first_update { cfg.pretrain_updates } else { 0 };
-        let relabel = first_update || self.episodes % cfg.relabel_every_episodes == 0;
+        let relabel = first_update || self.episodes.is_multiple_of(cfg.relabel_every_episodes);
         let mut sum = IdmStats::default();
         let mut done = 0;
         for _ in 0..steps {
