@@ -471,3 +471,97 @@ impl Default for Config {
         }
     }
 }
+
+/// The largest sizes a config may ask for: far above anything the paper uses, low enough that a
+/// mistyped or corrupted value is refused before it allocates (a 10^9-wide layer would ask for
+/// exabytes).
+const MAX_HIDDEN: usize = 4096;
+const MAX_HIDDEN_LAYERS: usize = 16;
+const MAX_BATCH: usize = 65_536;
+const MAX_CAPACITY: usize = 10_000_000;
+const MAX_NEIGHBOURS: usize = 1024;
+const MAX_PER_EPISODE: usize = 100_000;
+
+impl Config {
+    /// Refuses a config that cannot train: sizes of zero or beyond the limits above, values that
+    /// are not finite, probabilities outside [0, 1], a schedule whose checkpoints fall between
+    /// logging windows. Every way a config is made (file, `--set`, checkpoint) passes here.
+    pub fn check(&self) -> Result<(), String> {
+        non_finite_key(&serde_json::to_value(self).map_err(|e| e.to_string())?, "")
+            .map_or(Ok(()), |key| Err(format!("{key} is not a finite number")))?;
+        let sizes: [(&str, usize, usize); 9] = [
+            ("ddpg.hidden", self.ddpg.hidden, MAX_HIDDEN),
+            ("ddpg.batch_size", self.ddpg.batch_size, MAX_BATCH),
+            ("ssil.k_neighbours", self.ssil.k_neighbours, MAX_NEIGHBOURS),
+            ("guidance.dex_k", self.guidance.dex_k, MAX_NEIGHBOURS),
+            ("idm.hidden", self.idm.hidden, MAX_HIDDEN),
+            ("idm.hidden_layers", self.idm.hidden_layers, MAX_HIDDEN_LAYERS),
+            ("idm.batch_size", self.idm.batch_size, MAX_BATCH),
+            ("train.updates_per_episode", self.train.updates_per_episode, MAX_PER_EPISODE),
+            ("train.eval_episodes", self.train.eval_episodes, MAX_PER_EPISODE),
+        ];
+        for (key, value, max) in sizes {
+            if value == 0 || value > max {
+                return Err(format!("{key} = {value} is outside 1..={max}"));
+            }
+        }
+        if !(crate::env::MAX_STEPS..=MAX_CAPACITY).contains(&self.replay.capacity) {
+            let (capacity, low) = (self.replay.capacity, crate::env::MAX_STEPS);
+            return Err(format!("replay.capacity = {capacity} is outside {low}..={MAX_CAPACITY} (transitions)"));
+        }
+        for (key, p) in [("replay.her_future_p", self.replay.her_future_p), ("ddpg.gamma", self.ddpg.gamma)] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(format!("{key} = {p} is outside [0, 1]"));
+            }
+        }
+        if self.idm.relabel_every_episodes == 0 {
+            return Err("idm.relabel_every_episodes must be at least 1".into());
+        }
+        if self.replay.keep_demos && self.replay.demos != DemoReplay::Recorded {
+            return Err(KEEP_DEMOS_NEEDS_RECORDED.into());
+        }
+        let t = &self.train;
+        let log_steps = t.log_every_episodes.saturating_mul(crate::env::MAX_STEPS as u64);
+        if log_steps == 0 || !t.checkpoint_every.is_multiple_of(log_steps) || !t.eval_every.is_multiple_of(log_steps) {
+            return Err(format!(
+                "train.checkpoint_every and train.eval_every must be multiples of train.log_every_episodes * {} ({log_steps})",
+                crate::env::MAX_STEPS
+            ));
+        }
+        if t.checkpoint_every == 0 || t.eval_every == 0 {
+            return Err("train.checkpoint_every and train.eval_every must be at least one logging window".into());
+        }
+        Ok(())
+    }
+}
+
+/// The first key (dotted) whose value serialised to null: serde_json writes NaN and infinity
+/// as null, and a config has no optional fields.
+fn non_finite_key(value: &serde_json::Value, prefix: &str) -> Option<String> {
+    match value {
+        serde_json::Value::Null => Some(prefix.to_string()),
+        serde_json::Value::Object(map) => map
+            .iter()
+            .find_map(|(k, v)| non_finite_key(v, &if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") })),
+        _ => None,
+    }
+}
+
+/// The first key (dotted, in order) where two configs differ, with both values as JSON.
+pub fn first_difference(a: &Config, b: &Config) -> Option<(String, String, String)> {
+    fn walk(a: &serde_json::Value, b: &serde_json::Value, prefix: &str) -> Option<(String, String, String)> {
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+                keys.into_iter().find_map(|k| {
+                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    let null = serde_json::Value::Null;
+                    walk(x.get(k).unwrap_or(&null), y.get(k).unwrap_or(&null), &key)
+                })
+            }
+            (x, y) if x == y => None,
+            (x, y) => Some((prefix.to_string(), x.to_string(), y.to_string())),
+        }
+    }
+    walk(&serde_json::to_value(a).ok()?, &serde_json::to_value(b).ok()?, "")
+}

@@ -6,12 +6,18 @@ use std::path::Path;
 
 use acssil_core::config::Config;
 use acssil_core::demos::LearnerDemos;
+use acssil_core::env::{GOAL_DIM, MAX_STEPS};
+use acssil_core::io::foreign_format;
 use acssil_core::io::write_f32_tensors;
 use acssil_core::learn::idm::IdmState;
 use acssil_core::learn::norm::Normalizer;
 use acssil_core::learn::trainer::{Streams, Trainer};
-use anyhow::Context;
-use safetensors::SafeTensors;
+use anyhow::{bail, Context};
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use std::collections::BTreeMap;
+
+use crate::train::Window;
 use serde::{Deserialize, Serialize};
 
 pub const FORMAT: &str = "acssil-checkpoint";
@@ -42,17 +48,28 @@ struct State {
     #[serde(default)]
     idm: Option<IdmState>,
     metrics_rows: usize,
+    /// The logging window in progress (absent in checkpoints from before it was kept).
+    #[serde(default)]
+    window: Window,
 }
 
-pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()> {
+/// What a checkpoint holds besides the trainer: how many metrics.csv lines it covers, and the
+/// logging window in progress (a run stopped between two train rows resumes its averages).
+#[derive(Clone, Default, Serialize, Deserialize)]
+pub struct Progress {
+    pub metrics_rows: usize,
+    #[serde(default)]
+    pub window: Window,
+}
+
+pub fn save(path: &Path, t: &Trainer, progress: &Progress) -> anyhow::Result<()> {
     let a = &t.learner;
     let mut named: Vec<(String, Vec<f32>)> = vec![];
     for (name, var) in t.params() {
         named.push((name, var.as_tensor().flatten_all()?.to_vec1::<f32>()?));
     }
     let r = &t.replay;
-    for (name, v) in [("replay.obs", &r.obs), ("replay.ag", &r.ag), ("replay.g", &r.g), ("replay.actions", &r.actions)]
-    {
+    for (name, v) in REPLAY_TENSORS.iter().zip([&r.obs, &r.ag, &r.g, &r.actions]) {
         named.push((name.to_string(), v.clone()));
     }
     let state = State {
@@ -69,7 +86,8 @@ pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()>
         replay_pinned: r.pinned,
         replay_demo_slots: r.demo.clone(),
         idm: t.idm.as_ref().map(|m| m.state()),
-        metrics_rows,
+        metrics_rows: progress.metrics_rows,
+        window: progress.window.clone(),
     };
     let tensors: Vec<(&str, Vec<usize>, &[f32])> =
         named.iter().map(|(n, v)| (n.as_str(), vec![v.len()], v.as_slice())).collect();
@@ -82,47 +100,116 @@ pub fn save(path: &Path, t: &Trainer, metrics_rows: usize) -> anyhow::Result<()>
     crate::write_atomically(path, &bytes)
 }
 
+/// The replay buffer's arrays, stored beside the learner's parameters.
+const REPLAY_TENSORS: [&str; 4] = ["replay.obs", "replay.ag", "replay.g", "replay.actions"];
+
+/// Every tensor of the file by name, each checked to be a flat F32 array of finite values:
+/// the checks that need no config. Nothing is converted yet.
+fn tensor_views<'a>(st: &'a SafeTensors<'a>) -> anyhow::Result<BTreeMap<String, TensorView<'a>>> {
+    let mut views = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != Dtype::F32 {
+            bail!("tensor {name} is of dtype {:?}; a checkpoint holds F32 only", view.dtype());
+        }
+        if view.shape().len() != 1 {
+            bail!("tensor {name} has shape {:?}; a checkpoint holds flat arrays", view.shape());
+        }
+        if let Some(i) = floats(view.data()).position(|v| !v.is_finite()) {
+            bail!("tensor {name} holds a NaN or infinite value at index {i}");
+        }
+        views.insert(name, view);
+    }
+    Ok(views)
+}
+
+fn floats(data: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+}
+
+/// Takes `name` out of `views`, refusing it when missing or of another length than `len`.
+fn take(views: &mut BTreeMap<String, TensorView<'_>>, name: &str, len: usize, what: &str) -> anyhow::Result<Vec<f32>> {
+    let view = views.remove(name).with_context(|| format!("tensor {name} is missing ({what})"))?;
+    let held = view.shape()[0];
+    if held != len {
+        bail!("tensor {name} holds {held} values; {what} has {len}");
+    }
+    Ok(floats(view.data()).collect())
+}
+
 /// Overwrites every named parameter of the learner from the checkpoint, refusing a tensor
 /// that is missing or of another size than the learner's (a checkpoint of another shape).
-fn restore_params(st: &SafeTensors<'_>, t: &Trainer) -> anyhow::Result<()> {
+fn restore_params(views: &mut BTreeMap<String, TensorView<'_>>, t: &Trainer) -> anyhow::Result<()> {
     for (name, var) in t.params() {
-        let values = read(st, &name)?;
-        if values.len() != var.elem_count() {
-            anyhow::bail!(
-                "checkpoint tensor {name} holds {} values; this run's {name} has shape {:?} ({} values)",
-                values.len(),
-                var.dims(),
-                var.elem_count()
-            );
-        }
+        let what = format!("this run's {name} of shape {:?}", var.dims());
+        let values = take(views, &name, var.elem_count(), &what)?;
         var.set(&candle_core::Tensor::from_vec(values, var.shape(), var.device())?)?;
     }
     Ok(())
 }
 
-fn read(st: &SafeTensors<'_>, name: &str) -> anyhow::Result<Vec<f32>> {
-    let view = st.tensor(name).with_context(|| format!("checkpoint tensor {name} missing"))?;
-    Ok(view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect())
-}
-
-/// Loads a checkpoint; `demos` supplies the demo states for the stored config.
-/// Returns the trainer and the number of metrics.csv lines the checkpoint covers.
+/// Loads a checkpoint; `demos` supplies the demo states for the stored config. Every tensor
+/// (dtype, shape, values) and every counter is checked against what the stored config implies
+/// before the trainer is handed back.
 pub fn load(
     path: &Path,
     demos: impl FnOnce(&Config) -> anyhow::Result<LearnerDemos>,
-) -> anyhow::Result<(Trainer, usize)> {
+) -> anyhow::Result<(Trainer, Progress)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
-    let (_, meta) =
-        SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("checkpoint {}: {e}", path.display()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| anyhow::anyhow!("checkpoint {}: {e}", path.display()))?;
+    from_bytes(&bytes, demos).with_context(|| format!("checkpoint {} refused", path.display()))
+}
+
+/// `load` of the file's bytes (the fuzz harness calls it directly).
+pub fn from_bytes(
+    bytes: &[u8],
+    demos: impl FnOnce(&Config) -> anyhow::Result<LearnerDemos>,
+) -> anyhow::Result<(Trainer, Progress)> {
+    if bytes.is_empty() {
+        bail!("the file is empty: it was cut off before anything was written");
+    }
+    let st = SafeTensors::deserialize(bytes)
+        .map_err(|e| anyhow::anyhow!("not a safetensors file ({e}): it is cut off or corrupt"))?;
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| anyhow::anyhow!("not a safetensors file ({e})"))?;
     let md = meta.metadata().clone().unwrap_or_default();
     if md.get("format").map(String::as_str) != Some(FORMAT) {
-        anyhow::bail!("{} is not an acssil checkpoint", path.display());
+        bail!("not an acssil checkpoint: {}", foreign_format(FORMAT, md.get("format").map(String::as_str)));
     }
-    let cfg: Config = serde_json::from_str(md.get("config").context("checkpoint without config")?)?;
-    let state: State = serde_json::from_str(md.get("state").context("checkpoint without state")?)?;
+    let cfg: Config = serde_json::from_str(md.get("config").context("its metadata has no config")?)
+        .context("its config does not parse")?;
+    cfg.check().map_err(|e| anyhow::anyhow!("its config is refused: {e}"))?;
+    let state: State = serde_json::from_str(md.get("state").context("its metadata has no state")?)
+        .context("its state does not parse")?;
+    let mut views = tensor_views(&st)?;
+    let (o, a) = (cfg.task.obs_dim(), cfg.task.act_dim());
+    if state.env_steps != state.episodes.saturating_mul(MAX_STEPS as u64) || state.metrics_rows == 0 {
+        bail!(
+            "its counters disagree: {} env steps in {} episodes, {} metrics.csv lines",
+            state.env_steps,
+            state.episodes,
+            state.metrics_rows
+        );
+    }
+    state.obs_norm.check(o, "obs_norm").map_err(anyhow::Error::msg)?;
+    state.goal_norm.check(GOAL_DIM, "goal_norm").map_err(anyhow::Error::msg)?;
+    if let Some(idm) = &state.idm {
+        idm.delta_norm.check(o, "idm.delta_norm").map_err(anyhow::Error::msg)?;
+    }
+    // The buffer's sizes are checked before the learner (and its demos) are built.
+    let n = state.replay_size;
+    if n > cfg.replay.capacity / MAX_STEPS {
+        bail!("it holds {n} replay episodes; its config's buffer has {} slots", cfg.replay.capacity / MAX_STEPS);
+    }
+    let replay_lens =
+        [n * (MAX_STEPS + 1) * o, n * (MAX_STEPS + 1) * GOAL_DIM, n * MAX_STEPS * GOAL_DIM, n * MAX_STEPS * a];
+    let what = format!("{n} replay episodes of {}", cfg.task);
+    let mut replay_values = vec![];
+    for (name, len) in REPLAY_TENSORS.iter().zip(replay_lens) {
+        replay_values.push(take(&mut views, name, len, &what)?);
+    }
     let mut t = Trainer::new(&cfg, demos(&cfg)?)?;
-    restore_params(&st, &t)?;
+    restore_params(&mut views, &t)?;
+    if let Some(extra) = views.keys().next() {
+        bail!("it holds tensor {extra}, which a {} run of this config does not have", cfg.method);
+    }
     let mut steps = state.optimizer_steps;
     if steps.is_empty() {
         steps = [("actor_opt", state.actor_opt_t), ("critic_opt", state.critic_opt_t)]
@@ -132,23 +219,22 @@ pub fn load(
     }
     t.learner.set_optimizer_steps(&steps)?;
     t.learner.set_normalizers(state.obs_norm, state.goal_norm);
-    t.replay.obs = read(&st, "replay.obs")?;
-    t.replay.ag = read(&st, "replay.ag")?;
-    t.replay.g = read(&st, "replay.g")?;
-    t.replay.actions = read(&st, "replay.actions")?;
-    t.replay.size = state.replay_size;
+    let [obs, ag, g, actions]: [Vec<f32>; 4] = replay_values.try_into().expect("four replay tensors");
+    (t.replay.obs, t.replay.ag, t.replay.g, t.replay.actions) = (obs, ag, g, actions);
+    t.replay.size = n;
     t.replay.stored = state.replay_stored;
     t.replay.pinned = state.replay_pinned;
     t.replay.demo = state.replay_demo_slots;
+    t.replay.check().map_err(anyhow::Error::msg)?;
     match (&mut t.idm, state.idm) {
         (Some(idm), Some(s)) => idm.set_state(s),
         (None, None) => {}
-        _ => anyhow::bail!("checkpoint {}: its inverse-dynamics state does not match its replay.demos", path.display()),
+        _ => bail!("its inverse-dynamics state does not match its replay.demos"),
     }
     t.streams = state.streams;
     t.env_steps = state.env_steps;
     t.episodes = state.episodes;
-    Ok((t, state.metrics_rows))
+    Ok((t, Progress { metrics_rows: state.metrics_rows, window: state.window }))
 }
 
 #[cfg(test)]
@@ -168,16 +254,18 @@ mod tests {
     fn params_restore_by_name_and_refuse_another_shape() {
         let path = std::env::temp_dir().join(format!("acssil-ckpt-{}.safetensors", std::process::id()));
         let saved = base_ac(16);
-        save(&path, &saved, 0).unwrap();
+        save(&path, &saved, &Progress { metrics_rows: 1, ..Default::default() }).unwrap();
         let bytes = std::fs::read(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
         let st = SafeTensors::deserialize(&bytes).unwrap();
         let same = base_ac(16);
         let actor = &same.learner.as_ddpg().unwrap().actor;
         actor.layers[0].0.set(&actor.layers[0].0.zeros_like().unwrap()).unwrap();
-        restore_params(&st, &same).unwrap();
+        restore_params(&mut tensor_views(&st).unwrap(), &same).unwrap();
         assert_eq!(same.learner.actor_vecs().unwrap(), saved.learner.actor_vecs().unwrap());
-        let err = restore_params(&st, &base_ac(32)).unwrap_err().to_string();
-        assert!(err.contains("checkpoint tensor actor.0 holds 352 values") && err.contains("[32, 22]"), "{err}");
-        std::fs::remove_file(&path).unwrap();
+        let err = restore_params(&mut tensor_views(&st).unwrap(), &base_ac(32)).unwrap_err().to_string();
+        assert!(err.contains("tensor actor.0 holds 352 values") && err.contains("[32, 22]"), "{err}");
+        let (back, _) = from_bytes(&bytes, |_| Ok(LearnerDemos::None)).unwrap();
+        assert_eq!(back.learner.actor_vecs().unwrap(), saved.learner.actor_vecs().unwrap());
     }
 }

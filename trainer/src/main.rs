@@ -1,14 +1,6 @@
 //! `acssil`: the headless command line of acssil.
 
-mod bench;
-mod checkpoint;
-mod demos;
-mod eval;
-mod idm_check;
-mod report;
-mod sweep;
-mod train;
-
+use acssil_trainer::{bench, demos, eval, idm_check, report, sweep, train};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -92,28 +84,4 @@ fn die_quietly_on_closed_pipe() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-}
-
-/// `--method`'s parser: the names of `Method::ALL`, which clap lists in `--help` and in its
-/// refusal of any other name.
-pub fn method_parser() -> impl clap::builder::TypedValueParser<Value = acssil_core::config::Method> {
-    use acssil_core::config::Method;
-    use clap::builder::TypedValueParser;
-    clap::builder::PossibleValuesParser::new(Method::ALL.map(Method::name))
-        .map(|name| name.parse::<Method>().expect("a name of Method::ALL"))
-}
-
-/// Writes `bytes` to `path` through a temporary file and a rename, so a crash never leaves a
-/// half-written file under the real name.
-pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
-    use anyhow::Context;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
 }

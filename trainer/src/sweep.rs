@@ -262,10 +262,9 @@ pub fn run_state(cell: &Cell) -> anyhow::Result<RunState> {
         // no difference.
         let held: Config = toml::from_str(&text)
             .with_context(|| format!("{} is not a run config of this version", config.display()))?;
-        let (held, wanted) = (toml::Value::try_from(&held)?, toml::Value::try_from(&cell.config)?);
-        if let Some(diff) = first_difference(&held, &wanted, "") {
+        if let Some((key, held, wanted)) = acssil_core::config::first_difference(&held, &cell.config) {
             bail!(
-                "{} holds a run with other settings than the grid's ({diff}); move it away or give the grid another out",
+                "{} holds a run with other settings than the grid's ({key}: {held} in the folder vs {wanted} in the grid); move it away or give the grid another out",
                 dir.display()
             );
         }
@@ -277,28 +276,6 @@ pub fn run_state(cell: &Cell) -> anyhow::Result<RunState> {
         return Ok(RunState::Interrupted { step: last_step(dir).unwrap_or(0) });
     }
     Ok(RunState::Unstarted { leftovers: RUN_FILES.iter().any(|f| dir.join(f).exists()) })
-}
-
-/// "key: held vs wanted" for the first key (in order) where two configs differ.
-fn first_difference(held: &toml::Value, wanted: &toml::Value, prefix: &str) -> Option<String> {
-    match (held, wanted) {
-        (toml::Value::Table(a), toml::Value::Table(b)) => {
-            let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-            keys.into_iter().find_map(|k| {
-                let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
-                match (a.get(k), b.get(k)) {
-                    (Some(x), Some(y)) => first_difference(x, y, &key),
-                    (x, y) => Some(format!("{key}: {} vs {}", show(x), show(y))),
-                }
-            })
-        }
-        (a, b) if a == b => None,
-        (a, b) => Some(format!("{prefix}: {a} in the folder vs {b} in the grid")),
-    }
-}
-
-fn show(v: Option<&toml::Value>) -> String {
-    v.map_or_else(|| "(absent)".to_string(), ToString::to_string)
 }
 
 /// The step of metrics.csv's last row: how far a run has got.

@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use acssil_core::config::{Config, DemoReplay, Guidance, Method, KEEP_DEMOS_NEEDS_RECORDED, RETIRED_DEMO_TRANSITIONS};
+use acssil_core::config::{Config, DemoReplay, Guidance, Method, RETIRED_DEMO_TRANSITIONS};
 use acssil_core::demos::{DemoSet, LearnerDemos, StateDemos};
 use acssil_core::env::Task;
 use acssil_core::learn::ddpg::UpdateStats;
@@ -219,14 +219,7 @@ pub fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
     for s in &args.set {
         cfg = apply_set(&cfg, s)?;
     }
-    if cfg.replay.keep_demos && cfg.replay.demos != DemoReplay::Recorded {
-        bail!("{KEEP_DEMOS_NEEDS_RECORDED}");
-    }
-    let t = &cfg.train;
-    let log_steps = t.log_every_episodes * 50;
-    if log_steps == 0 || t.checkpoint_every % log_steps != 0 || t.eval_every % log_steps != 0 {
-        bail!("train.checkpoint_every and train.eval_every must be multiples of train.log_every_episodes * 50 ({log_steps})");
-    }
+    cfg.check().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(cfg)
 }
 
@@ -236,9 +229,9 @@ const HEADER: &str = "step,episode,kind,train/success_rate,eval/success_rate,eva
 /// metrics.csv (whose columns stay those of every other run).
 const IDM_HEADER: &str = "step,episode,idm/loss,idm/jaw_sign_agreement,idm/relabel_change";
 
-/// Sums over one logging window of episodes.
-#[derive(Default)]
-struct Window {
+/// Sums over one logging window of episodes; a checkpoint holds the one in progress.
+#[derive(Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct Window {
     episodes: u64,
     successes: u64,
     updated: u64,
@@ -306,16 +299,10 @@ impl Window {
 }
 
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
-    let (dir, mut trainer, mut rows) = match &args.resume {
+    let (dir, mut trainer, progress) = match &args.resume {
         Some(dir) => {
-            let run: serde_json::Value = serde_json::from_str(
-                &std::fs::read_to_string(dir.join("run.json"))
-                    .with_context(|| format!("{} is not a run folder", dir.display()))?,
-            )?;
+            let (run, mut trainer, progress) = resume_folder(dir)?;
             let demos_path = run["demos"].as_str().map(PathBuf::from);
-            let (mut trainer, rows) = checkpoint::load(&dir.join("checkpoint.safetensors"), |cfg| {
-                Ok(run_demos(cfg, demos_path.as_deref())?.1)
-            })?;
             if let Some(s) = args.steps {
                 trainer.learner.cfg_mut().train.steps = s;
             }
@@ -328,11 +315,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
                 crate::write_atomically(&dir.join("config.toml"), toml::to_string(trainer.cfg())?.as_bytes())?;
             }
-            truncate_metrics(&dir.join("metrics.csv"), rows)?;
+            truncate_metrics(&dir.join("metrics.csv"), progress.metrics_rows, trainer.env_steps)?;
             if trainer.idm.is_some() {
                 truncate_after_step(&dir.join("idm.csv"), trainer.env_steps)?;
             }
-            (dir.clone(), trainer, rows)
+            (dir.clone(), trainer, progress)
         }
         None => {
             let cfg = resolve_config(&args)?;
@@ -364,9 +351,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             if trainer.idm.is_some() {
                 std::fs::write(dir.join("idm.csv"), format!("{IDM_HEADER}\n"))?;
             }
-            (dir, trainer, 1)
+            (dir, trainer, checkpoint::Progress { metrics_rows: 1, ..Default::default() })
         }
     };
+    let (mut rows, mut window) = (progress.metrics_rows, progress.window);
+    let mut last_checkpoint = args.resume.as_ref().map(|_| trainer.env_steps);
     let cfg = trainer.cfg().clone();
     eprintln!(
         "acssil train: {} {} seed {}, replay.demos = {}{}, {} steps, run folder {}",
@@ -394,61 +383,71 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     bar.set_prefix(format!("{} {} s{}", cfg.task, cfg.method, cfg.seed));
     bar.set_position(trainer.env_steps);
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let mut window = Window::default();
     let mut last_eval = String::from("-");
     let started_at = trainer.env_steps;
-    while !trainer.done() {
-        let outcome = trainer.train_episode(&clock)?;
-        window.add(&outcome);
-        let step = trainer.env_steps;
-        bar.set_position(step);
-        if trainer.episodes % cfg.train.log_every_episodes == 0 {
-            writeln!(metrics, "{}", window.row(step, trainer.episodes))?;
-            rows += 1;
-            if let Some(log) = &mut idm_log {
-                writeln!(log, "{}", window.idm_row(step, trainer.episodes))?;
+    // Any failure from here on (a full disk, a diverged loss) leaves the last checkpoint as it
+    // was; the error says which one that is.
+    let trained = (|| -> anyhow::Result<()> {
+        while !trainer.done() {
+            let outcome = trainer.train_episode(&clock)?;
+            window.add(&outcome);
+            let step = trainer.env_steps;
+            bar.set_position(step);
+            if trainer.episodes % cfg.train.log_every_episodes == 0 {
+                writeln!(metrics, "{}", window.row(step, trainer.episodes)).context("writing metrics.csv")?;
+                rows += 1;
+                if let Some(log) = &mut idm_log {
+                    writeln!(log, "{}", window.idm_row(step, trainer.episodes)).context("writing idm.csv")?;
+                }
+                let rate = (step - started_at) as f64 / clock().max(1e-9);
+                let msg = format!(
+                    "{:.0} steps/s, train success {:.2}, eval {}",
+                    rate,
+                    window.successes as f64 / window.episodes.max(1) as f64,
+                    last_eval
+                );
+                bar.set_message(msg.clone());
+                if !tty {
+                    eprintln!("{} step {step}/{}: {msg}", bar.prefix(), cfg.train.steps);
+                }
+                window = Window::default();
             }
-            let rate = (step - started_at) as f64 / clock().max(1e-9);
-            let msg = format!(
-                "{:.0} steps/s, train success {:.2}, eval {}",
-                rate,
-                window.successes as f64 / window.episodes.max(1) as f64,
-                last_eval
-            );
-            bar.set_message(msg.clone());
-            if !tty {
-                eprintln!("{} step {step}/{}: {msg}", bar.prefix(), cfg.train.steps);
+            let at_end = trainer.done();
+            if step.is_multiple_of(cfg.train.eval_every) || at_end {
+                let policy = trainer.learner.policy(step)?;
+                // Every evaluated policy is kept, so that a curve's swings can be re-measured on
+                // more episodes afterwards (`acssil eval --policy DIR/policies/step-N.safetensors`).
+                crate::write_atomically(
+                    &dir.join(format!("policies/step-{step}.safetensors")),
+                    &acssil_core::io::policy::to_bytes(&policy)?,
+                )?;
+                let (sr, ret) = evaluate(&policy, cfg.train.eval_episodes, cfg.seed)?;
+                writeln!(metrics, "{step},{},eval,,{sr},{ret},,,,,,,", trainer.episodes)
+                    .context("writing metrics.csv")?;
+                rows += 1;
+                last_eval = format!("{sr:.2}");
+                if !tty {
+                    eprintln!("{} step {step}: eval success {sr:.2}, return {ret:.1}", bar.prefix());
+                }
             }
-            window = Window::default();
+            if step % cfg.train.checkpoint_every == 0 || at_end {
+                metrics.flush().context("writing metrics.csv")?;
+                if let Some(log) = &mut idm_log {
+                    log.flush()?;
+                }
+                let progress = checkpoint::Progress { metrics_rows: rows, window: window.clone() };
+                checkpoint::save(&dir.join("checkpoint.safetensors"), &trainer, &progress)?;
+                last_checkpoint = Some(step);
+            }
         }
-        let at_end = trainer.done();
-        if step.is_multiple_of(cfg.train.eval_every) || at_end {
-            let policy = trainer.learner.policy(step)?;
-            // Every evaluated policy is kept, so that a curve's swings can be re-measured on
-            // more episodes afterwards (`acssil eval --policy DIR/policies/step-N.safetensors`).
-            crate::write_atomically(
-                &dir.join(format!("policies/step-{step}.safetensors")),
-                &acssil_core::io::policy::to_bytes(&policy)?,
-            )?;
-            let (sr, ret) = evaluate(&policy, cfg.train.eval_episodes, cfg.seed)?;
-            writeln!(metrics, "{step},{},eval,,{sr},{ret},,,,,,,", trainer.episodes)?;
-            rows += 1;
-            last_eval = format!("{sr:.2}");
-            if !tty {
-                eprintln!("{} step {step}: eval success {sr:.2}, return {ret:.1}", bar.prefix());
-            }
-        }
-        if step % cfg.train.checkpoint_every == 0 || at_end {
-            metrics.flush()?;
-            if let Some(log) = &mut idm_log {
-                log.flush()?;
-            }
-            checkpoint::save(&dir.join("checkpoint.safetensors"), &trainer, rows)?;
-        }
+        bar.finish_and_clear();
+        let policy = trainer.learner.policy(trainer.env_steps)?;
+        crate::write_atomically(&dir.join("policy.safetensors"), &acssil_core::io::policy::to_bytes(&policy)?)?;
+        Ok(())
+    })();
+    if let Err(e) = trained {
+        return Err(stopped(e, &dir, trainer.env_steps, last_checkpoint));
     }
-    bar.finish_and_clear();
-    let policy = trainer.learner.policy(trainer.env_steps)?;
-    crate::write_atomically(&dir.join("policy.safetensors"), &acssil_core::io::policy::to_bytes(&policy)?)?;
     eprintln!(
         "{}: {} steps in {:.0} s, final eval {last_eval}; run folder {}",
         bar.prefix(),
@@ -457,6 +456,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         dir.display()
     );
     Ok(())
+}
+
+/// Names the checkpoint a failed run can resume from, or that there is none.
+fn stopped(e: anyhow::Error, dir: &Path, step: u64, last_checkpoint: Option<u64>) -> anyhow::Error {
+    let resume = match last_checkpoint {
+        Some(c) => format!(
+            "its checkpoint of step {c} is intact: `acssil train --resume {}` continues from it once the cause is fixed",
+            dir.display()
+        ),
+        None => "no checkpoint was written yet: start the run again once the cause is fixed".to_string(),
+    };
+    e.context(format!("training stopped at env step {step}; {resume}"))
 }
 
 /// Keeps the header and the rows of a step-keyed CSV up to `step` (what the checkpoint saw).
@@ -473,9 +484,65 @@ fn truncate_after_step(path: &Path, step: u64) -> anyhow::Result<()> {
     crate::write_atomically(path, (kept.join("\n") + "\n").as_bytes())
 }
 
-/// Keeps the first `rows` lines (header included) of metrics.csv: what the checkpoint saw.
-fn truncate_metrics(path: &Path, rows: usize) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let kept: Vec<&str> = text.lines().take(rows).collect();
-    crate::write_atomically(path, (kept.join("\n") + "\n").as_bytes())
+/// Keeps the first `rows` lines (header included) of metrics.csv: what the checkpoint of
+/// `step` saw. Refuses a file that lost any of them (cut mid-line, edited).
+fn truncate_metrics(path: &Path, rows: usize, step: u64) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(path).with_context(|| {
+        format!("reading {} (the checkpoint of step {step} covers {rows} lines of it)", path.display())
+    })?;
+    // A line counts once its newline is written: a kill or a full disk can cut the last one.
+    let complete: Vec<&str> = text.split_inclusive('\n').filter(|l| l.ends_with('\n')).map(str::trim_end).collect();
+    if complete.first() != Some(&HEADER) {
+        bail!("{} does not start with acssil's metrics header; it is not this run's metrics.csv", path.display());
+    }
+    if complete.len() < rows {
+        bail!(
+            "{} holds {} complete lines, but the checkpoint of step {step} covers {rows}: the file was cut or edited since, and rows of the run are lost; put back a copy or start the run again",
+            path.display(),
+            complete.len()
+        );
+    }
+    crate::write_atomically(path, (complete[..rows].join("\n") + "\n").as_bytes())
+}
+
+/// The run in `dir`, refused with a reason when the folder is not one `--resume` can continue:
+/// no run.json, no checkpoint (a start that died before its first), a checkpoint of another
+/// run than the folder's config.toml.
+fn resume_folder(dir: &Path) -> anyhow::Result<(serde_json::Value, Trainer, checkpoint::Progress)> {
+    let d = dir.display();
+    if !dir.is_dir() {
+        bail!("{d} is not a folder");
+    }
+    let run_json = dir.join("run.json");
+    if !run_json.exists() {
+        bail!("{d} is not a run folder: it has no run.json (`acssil train` writes one when a run starts)");
+    }
+    let run: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&run_json).with_context(|| format!("reading {}", run_json.display()))?,
+    )
+    .with_context(|| format!("{} does not parse", run_json.display()))?;
+    let config_path = dir.join("config.toml");
+    let text = std::fs::read_to_string(&config_path).with_context(|| format!("{d} has no readable config.toml"))?;
+    let folder_cfg: Config = toml::from_str(&text)
+        .with_context(|| format!("{} is not a run config of this version", config_path.display()))?;
+    let ckpt = dir.join("checkpoint.safetensors");
+    if !ckpt.exists() {
+        let every = folder_cfg.train.checkpoint_every;
+        bail!(
+            "{d} has no checkpoint.safetensors: the run stopped before its first checkpoint (every {every} steps), so there is nothing to resume; remove the folder and start the run again"
+        );
+    }
+    let demos_path = run["demos"].as_str().map(PathBuf::from);
+    let (trainer, progress) = checkpoint::load(&ckpt, |cfg| Ok(run_demos(cfg, demos_path.as_deref())?.1))?;
+    // `--resume --steps` and `--keep-demos` change these two; anything else is another run.
+    let mut expected = folder_cfg;
+    expected.train.steps = trainer.cfg().train.steps;
+    expected.replay.keep_demos = trainer.cfg().replay.keep_demos;
+    if let Some((key, held, folder)) = acssil_core::config::first_difference(trainer.cfg(), &expected) {
+        bail!(
+            "{} is not of this folder's run: {key} is {held} in the checkpoint and {folder} in config.toml; was one of them copied from another run?",
+            ckpt.display()
+        );
+    }
+    Ok((run, trainer, progress))
 }

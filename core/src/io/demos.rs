@@ -16,7 +16,7 @@ pub const FORMAT_VERSION: u32 = 1;
 pub enum DemoFileError {
     #[error("not a safetensors file: {0}")]
     NotSafetensors(String),
-    #[error("not an acssil demo file: metadata 'format' is {found:?}, expected \"{FORMAT}\"")]
+    #[error("not an acssil demo file: {}", super::foreign_format(FORMAT, found.as_deref()))]
     ForeignFormat { found: Option<String> },
     #[error("demo format version {found} is not supported (this build reads version {FORMAT_VERSION})")]
     Version { found: String },

@@ -47,6 +47,24 @@ pub(crate) fn open(bytes: &[u8]) -> Result<(SafeTensors<'_>, HashMap<String, Str
     Ok((st, meta.metadata().clone().unwrap_or_default()))
 }
 
+/// Says, for people, what a file's metadata names instead of the `expected` format: the
+/// other acssil file it is, a format of someone else's, or nothing.
+pub fn foreign_format(expected: &str, found: Option<&str>) -> String {
+    let kind = |format: &str| match format {
+        "acssil-demos" => Some("a demo file"),
+        "acssil-policy" => Some("a policy file"),
+        "acssil-checkpoint" => Some("a training checkpoint"),
+        _ => None,
+    };
+    match found {
+        None => format!("its metadata has no 'format' entry (an acssil file says \"{expected}\")"),
+        Some(f) => match kind(f) {
+            Some(k) => format!("it is {k} (format \"{f}\"), expected \"{expected}\""),
+            None => format!("its metadata names the format \"{f}\", expected \"{expected}\""),
+        },
+    }
+}
+
 /// Why a file's metadata does not name the expected kind of file.
 pub(crate) enum HeaderProblem {
     Format(Option<String>),

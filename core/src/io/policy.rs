@@ -15,7 +15,7 @@ pub const ACTIVATION: &str = "relu,tanh";
 pub enum PolicyFileError {
     #[error("not a safetensors file: {0}")]
     NotSafetensors(String),
-    #[error("not an acssil policy file: metadata 'format' is {found:?}, expected \"{FORMAT}\"")]
+    #[error("not an acssil policy file: {}", super::foreign_format(FORMAT, found.as_deref()))]
     ForeignFormat { found: Option<String> },
     #[error("policy format version {found} is not supported (this build reads version {FORMAT_VERSION})")]
     Version { found: String },
@@ -68,11 +68,9 @@ pub fn from_bytes(bytes: &[u8], expected: Task) -> Result<Policy, PolicyFileErro
         HeaderProblem::Task(found) => PolicyFileError::WrongTask { expected, found },
     })?;
     let hidden_raw = get("hidden").unwrap_or_default();
-    let hidden: Vec<usize> = hidden_raw
-        .split(',')
-        .map(|h| h.parse())
-        .collect::<Result<_, _>>()
-        .map_err(|_| PolicyFileError::Metadata { key: "hidden", detail: format!("{hidden_raw:?}") })?;
+    let hidden: Vec<usize> = hidden_raw.split(',').map(|h| h.parse()).collect::<Result<_, _>>().map_err(|_| {
+        PolicyFileError::Metadata { key: "hidden", detail: format!("\"{hidden_raw}\" is not a list of layer widths") }
+    })?;
     let number = |key: &'static str| -> Result<u64, PolicyFileError> {
         let raw = get(key).unwrap_or_default();
         raw.parse().map_err(|_| PolicyFileError::Metadata { key, detail: format!("{raw:?} is not a number") })

@@ -25,7 +25,7 @@ use crate::seed::{stream, Rng32, Stream};
 const DEX_DISTANCE: ActionDistance = ActionDistance::SquaredMean;
 
 /// What one gradient iteration measured.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct UpdateStats {
     pub critic_loss: f32,
     pub actor_loss: f32,

@@ -36,7 +36,7 @@ pub fn jaw_dims(task: Task) -> Vec<usize> {
 }
 
 /// What one regression step measured.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct IdmStats {
     /// Mean squared error of tanh(f) against the targets over the batch.
     pub loss: f32,

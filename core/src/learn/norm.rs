@@ -27,6 +27,20 @@ impl Normalizer {
         self.mean.len()
     }
 
+    /// Refuses a restored normaliser of another width, or with a count, mean or spread that no
+    /// run can produce (negative, NaN, infinite).
+    pub fn check(&self, dim: usize, name: &str) -> Result<(), String> {
+        if self.mean.len() != dim || self.m2.len() != dim {
+            let (m, s) = (self.mean.len(), self.m2.len());
+            return Err(format!("{name} has {m} means and {s} spreads; this run's inputs have {dim}"));
+        }
+        let finite = |v: f64| v.is_finite() && v >= 0.0;
+        if !finite(self.count) || !self.m2.iter().all(|&v| finite(v)) || !self.mean.iter().all(|v| v.is_finite()) {
+            return Err(format!("{name} holds a negative, NaN or infinite statistic"));
+        }
+        Ok(())
+    }
+
     /// Adds a batch of rows (flat, `dim` values each), merged with Chan's formula.
     pub fn update(&mut self, rows: &[f32]) {
         let d = self.dim();

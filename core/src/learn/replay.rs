@@ -117,6 +117,33 @@ impl Replay {
         }
     }
 
+    /// Refuses a restored buffer whose counters and arrays disagree (a corrupt checkpoint),
+    /// before any slice of it is taken.
+    pub fn check(&self) -> Result<(), String> {
+        let (o, a) = self.dims();
+        let n = self.size;
+        if n > self.capacity || self.pinned > n || self.demo.len() > n || (self.stored as u128) < n as u128 {
+            return Err(format!(
+                "replay counters disagree: {n} episodes held of {} slots, {} pinned, {} demo flags, {} stored",
+                self.capacity,
+                self.pinned,
+                self.demo.len(),
+                self.stored
+            ));
+        }
+        for (name, len, per_episode) in [
+            ("replay.obs", self.obs.len(), (T + 1) * o),
+            ("replay.ag", self.ag.len(), (T + 1) * 3),
+            ("replay.g", self.g.len(), T * 3),
+            ("replay.actions", self.actions.len(), T * a),
+        ] {
+            if len != n * per_episode {
+                return Err(format!("{name} holds {len} values; {n} episodes of this task hold {}", n * per_episode));
+            }
+        }
+        Ok(())
+    }
+
     fn dims(&self) -> (usize, usize) {
         (self.task.obs_dim(), self.task.act_dim())
     }
