@@ -492,7 +492,7 @@ fn truncate_metrics(path: &Path, rows: usize, step: u64) -> anyhow::Result<()> {
     })?;
     // A line counts once its newline is written: a kill or a full disk can cut the last one.
     let complete: Vec<&str> = text.split_inclusive('\n').filter(|l| l.ends_with('\n')).map(str::trim_end).collect();
-    if complete.first() != Some(&HEADER) {
+    if complete.first().is_some_and(|first| *first != HEADER) {
         bail!("{} does not start with acssil's metrics header; it is not this run's metrics.csv", path.display());
     }
     if complete.len() < rows {

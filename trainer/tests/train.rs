@@ -4,34 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn acssil(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_acssil")).args(args).output().unwrap()
-}
-
-fn fresh_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("acssil-train-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-const TINY: &[&str] = &[
-    "--set",
-    "ddpg.hidden=32",
-    "--set",
-    "ddpg.batch_size=16",
-    "--set",
-    "train.seed_episodes=2",
-    "--set",
-    "train.updates_per_episode=2",
-    "--set",
-    "train.log_every_episodes=2",
-    "--set",
-    "train.eval_every=200",
-    "--set",
-    "train.checkpoint_every=200",
-    "--set",
-    "train.eval_episodes=2",
-];
+mod common;
+use common::{acssil, fresh_dir, metrics_without_clock, TINY};
 
 fn train(dir: &Path, steps: &str, method: &str) -> std::process::Output {
     train_with(dir, steps, method, &[])
@@ -55,9 +29,6 @@ fn train_with(dir: &Path, steps: &str, method: &str, extra: &[&str]) -> std::pro
     args.extend_from_slice(extra);
     acssil(&args)
 }
-
-mod common;
-use common::metrics_without_clock;
 
 #[test]
 fn same_seed_same_metrics_and_exact_resume() {
