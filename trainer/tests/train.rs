@@ -1,7 +1,7 @@
 //! Training from the command line, with tiny budgets: determinism, exact resume, the export
 //! read back by Python, and refusals.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 mod common;
