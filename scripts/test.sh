@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Every test: formatting and lints (rustfmt; clippy, warnings as errors), the native workspace
-# tests, the core build for wasm32, the web crate's tests in headless Chromium, and the
-# playground end to end (playwright-core driving Debian's Chromium). Ends with one summed "N passed, N failed" line.
+# tests, a few seconds of fuzzing per loader, the core build for wasm32, the web crate's tests
+# in headless Chromium, and the playground end to end (playwright-core driving Debian's
+# Chromium). Ends with one summed "N passed, N failed" line.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
@@ -21,6 +22,8 @@ run() {
 run fmt cargo fmt --all --check
 run clippy cargo clippy --workspace --all-targets -- -D warnings
 run native cargo test --workspace
+# A bounded libFuzzer run of every loader's harness (scripts/fuzz.sh SECONDS for longer).
+run fuzz bash scripts/fuzz.sh 5
 # Debug info only bloats the wasm test module (and slows wasm-bindgen); both wasm steps use
 # the same settings so the second reuses the first's build of core.
 export CARGO_PROFILE_DEV_DEBUG=false

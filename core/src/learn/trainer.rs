@@ -196,7 +196,11 @@ impl Trainer {
             } else {
                 explorer.act(&obs.observation, &obs.desired_goal, &mut self.streams.noise)
             };
-            let step = self.env.step(&action).expect("actions are clipped and finite");
+            // A NaN action means the actor diverged (its weights are finite, its sums overflowed).
+            let step = self.env.step(&action).map_err(|_| {
+                let value = action.iter().copied().find(|v| !v.is_finite()).unwrap_or(f32::NAN);
+                LearnError::NonFinite { what: "an action of the actor", value, step: self.env_steps }
+            })?;
             ep.actions.extend_from_slice(&action);
             out.episode_return += step.reward;
             out.success = step.success;

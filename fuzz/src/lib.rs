@@ -1,0 +1,87 @@
+//! One harness per loader of a file users pass around: demo files (both views), policy files,
+//! checkpoints, TOML configs, `--set` values and the playground's dropped file. Each takes any
+//! bytes and must end in a value or an error: a panic, an abort, an unbounded allocation or a
+//! hang is a defect. libFuzzer drives them (`scripts/fuzz.sh`); `cargo test` replays the seeds
+//! and every crash found (`tests/regressions.rs`).
+
+use acssil_core::config::Config;
+use acssil_core::env::Task;
+use acssil_core::io::{demos as demo_file, policy as policy_file};
+use acssil_core::learn::eval::evaluate;
+
+/// The names of the harnesses, as the fuzz binaries and the seed folders are named.
+pub const TARGETS: [&str; 6] = ["demos", "policy", "checkpoint", "config", "set", "web_drop"];
+
+/// Runs harness `target` on `data`.
+pub fn run(target: &str, data: &[u8]) {
+    match target {
+        "demos" => demos(data),
+        "policy" => policy(data),
+        "checkpoint" => checkpoint(data),
+        "config" => config(data),
+        "set" => set(data),
+        "web_drop" => web_drop(data),
+        other => panic!("no harness {other}"),
+    }
+}
+
+/// Both views of a demo file, as every task.
+pub fn demos(data: &[u8]) {
+    for task in Task::ALL {
+        let _ = demo_file::load_state_demos(data, task);
+        let _ = demo_file::load_demo_set(data, task);
+    }
+}
+
+/// A policy file as every task; one that loads is evaluated for an episode, as `acssil eval`
+/// does (finite weights can still overflow to a NaN action).
+pub fn policy(data: &[u8]) {
+    for task in Task::ALL {
+        if let Ok(p) = policy_file::from_bytes(data, task) {
+            let _ = evaluate(&p, 1, 0);
+        }
+    }
+}
+
+/// A checkpoint, as `acssil train --resume` reads it (with the shipped demos); one that loads
+/// trains an episode, where a NaN once panicked.
+pub fn checkpoint(data: &[u8]) {
+    let loaded = acssil_trainer::checkpoint::from_bytes(data, |cfg| Ok(acssil_trainer::train::run_demos(cfg, None)?.1));
+    if let Ok((mut trainer, _)) = loaded {
+        let _ = trainer.train_episode(&|| 0.0);
+    }
+}
+
+/// A config file's text, as `acssil train --config` reads it.
+pub fn config(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    if let Ok(cfg) = toml::from_str::<Config>(text) {
+        let _ = cfg.check();
+    }
+}
+
+/// One `--set KEY=VALUE`, applied to the defaults, then checked as a run's config is.
+pub fn set(data: &[u8]) {
+    let Ok(assignment) = std::str::from_utf8(data) else { return };
+    if let Ok(cfg) = acssil_trainer::train::apply_set(&Config::default(), assignment) {
+        let _ = cfg.check();
+    }
+}
+
+/// A file dropped on the playground: tried as a policy, then as demos (as index.html does);
+/// what loads is played for a few steps, and demos are searched for neighbours.
+pub fn web_drop(data: &[u8]) {
+    let Ok(mut pg) = acssil_web::playground::Playground::new("needle-pick") else { panic!("needle-pick is a task") };
+    if pg.load_policy_file(data, false).is_ok() {
+        if pg.select("file").is_ok() {
+            for _ in 0..3 {
+                let _ = pg.step_state();
+            }
+        }
+    } else if let Ok(n) = pg.load_demo_file(data) {
+        if n > 0 && pg.start_demo(0).is_ok() {
+            let _ = pg.step_state();
+            let _ = pg.nearest();
+        }
+    }
+}

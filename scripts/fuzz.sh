@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Coverage-guided fuzzing of every loader (fuzz/src/lib.rs) with libFuzzer, on the stable
+# toolchain: the binaries are built with LLVM's sanitizer-coverage passes (stable codegen
+# flags; no sanitizer runtime, so no nightly), seeded with fuzz/seeds and the shipped files.
+# Usage: scripts/fuzz.sh [SECONDS per harness, default 60] [HARNESS...]
+# Prints, per harness, the inputs tried and the crashes found; a crash's input is kept under
+# fuzz/artifacts/<harness>/ (replay it with the binary, then add it to fuzz/regressions/).
+# Exit status 1 when any harness crashed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+seconds=${1:-60}
+shift || true
+targets=("$@")
+[ ${#targets[@]} -gt 0 ] || targets=(demos policy checkpoint config set web_drop)
+
+target_dir="${CARGO_TARGET_DIR:-$HOME/.cache/acssil-target}/fuzz"
+triple=$(rustc -vV | awk '/^host:/ {print $2}')
+# An explicit --target keeps the instrumentation out of build scripts and proc macros.
+RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
+-Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
+-Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Cdebug-assertions -Coverflow-checks" \
+  CARGO_TARGET_DIR="$target_dir" \
+  cargo build --quiet --release -p acssil-fuzz --features libfuzzer --bins --target "$triple"
+
+shipped() {
+  case $1 in
+    demos) ls assets/demos/*.safetensors ;;
+    policy) ls assets/policies/*.safetensors ;;
+    web_drop) ls assets/policies/needle-pick.safetensors assets/demos/needle-pick.safetensors ;;
+  esac
+}
+
+failed=0
+for t in "${targets[@]}"; do
+  corpus="$target_dir/corpus/$t"
+  artifacts="fuzz/artifacts/$t"
+  mkdir -p "$corpus" "$artifacts"
+  cp -n fuzz/seeds/"$t"/* "$corpus"/
+  for f in $(shipped "$t"); do cp -n "$f" "$corpus/shipped-$(basename "$f")"; done
+  log="$target_dir/$t.log"
+  # -rss_limit_mb catches an allocation a header talks it into; -timeout a hang.
+  if "$target_dir/$triple/release/$t" -max_total_time="$seconds" -rss_limit_mb=2048 -timeout=20 \
+      -print_final_stats=1 -artifact_prefix="$artifacts/" "$corpus" > "$log" 2>&1; then
+    status="no crash"
+  else
+    status="CRASH (see $log; input under $artifacts/)"
+    failed=1
+  fi
+  runs=$(awk '/stat::number_of_executed_units/ {print $NF}' "$log" | tail -1)
+  cov=$(grep -oE 'cov: [0-9]+' "$log" | tail -1 | awk '{print $2}')
+  echo "fuzz $t: ${runs:-0} inputs in ${seconds} s, coverage ${cov:-?} edges, $status"
+done
+rmdir fuzz/artifacts/* 2>/dev/null || true
+rmdir fuzz/artifacts 2>/dev/null || true
+exit $failed
