@@ -127,7 +127,18 @@ fn refuses_other_tasks_shapes_nans_and_foreign_files() {
     assert!(load_state_demos(&bad_actions, Task::NeedlePick).is_ok());
 
     let foreign = rebuilt(&set, |_, m| m.retain(|(k, _)| k != "format"));
-    assert!(matches!(load_state_demos(&foreign, Task::NeedlePick), Err(DemoFileError::ForeignFormat { found: None })));
+    let err = load_state_demos(&foreign, Task::NeedlePick).unwrap_err();
+    assert!(matches!(err, DemoFileError::ForeignFormat { found: None }));
+    assert_eq!(
+        err.to_string(),
+        "not an acssil demo file: its metadata has no 'format' entry (an acssil file says \"acssil-demos\")"
+    );
+    // A demo file given as a policy says what it is, in words (no `Some("acssil-demos")`).
+    let as_policy = acssil_core::io::policy::from_bytes(&good, Task::NeedlePick).unwrap_err().to_string();
+    assert_eq!(
+        as_policy,
+        "not an acssil policy file: it is a demo file (format \"acssil-demos\"), expected \"acssil-policy\""
+    );
     let future =
         rebuilt(&set, |_, m| m.iter_mut().filter(|(k, _)| k == "format_version").for_each(|(_, v)| *v = "9".into()));
     assert!(matches!(load_state_demos(&future, Task::NeedlePick), Err(DemoFileError::Version { .. })));

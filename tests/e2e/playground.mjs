@@ -170,7 +170,11 @@ if (bench) {
     const other = await readFile(join(root, 'assets/demos/peg-transfer.safetensors'));
     await page.getByTestId('file-input').setInputFiles({ name: 'peg.safetensors', mimeType: 'application/octet-stream', buffer: other });
     await page.waitForFunction(() => /peg\.safetensors/.test(document.querySelector('[data-testid=error]').textContent));
-    assert(/peg-transfer/.test(await text('error')), await text('error'));
+    const pegErr = await text('error');
+    assert(/peg-transfer/.test(pegErr), pegErr);
+    // Sentences for people: what the file is, never Rust's debug formatting.
+    assert(/as a policy, .*it is a demo file/.test(pegErr), pegErr);
+    for (const shown of [err, pegErr]) assert(!/Some\(|None|\{ /.test(shown), shown);
     await page.getByTestId('reset').click();
     await page.getByTestId('step').click();
     assert(/step 1 /.test(await text('status')), await text('status'));
