@@ -47,7 +47,7 @@ for t in "${targets[@]}"; do
     failed=1
   fi
   runs=$(awk '/stat::number_of_executed_units/ {print $NF}' "$log" | tail -1)
-  cov=$(grep -oE 'cov: [0-9]+' "$log" | tail -1 | awk '{print $2}')
+  cov=$(grep -aoE 'cov: [0-9]+' "$log" | tail -1 | awk '{print $2}')
   echo "fuzz $t: ${runs:-0} inputs in ${seconds} s, coverage ${cov:-?} edges, $status"
 done
 rmdir fuzz/artifacts/* 2>/dev/null || true

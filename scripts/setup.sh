@@ -48,10 +48,11 @@ if ! command -v sbatch >/dev/null || ! command -v slurmctld >/dev/null || ! comm
   apt-get install -y -qq slurm-wlm munge >/dev/null
 fi
 
-# The Python reader test of exported policies (tests/python) needs numpy and safetensors.
-if ! python3 -c "import numpy, safetensors" 2>/dev/null; then
-  log "installing numpy and safetensors from PyPI"
-  python3 -m pip install --quiet --disable-pip-version-check numpy safetensors
+# The Python tests (tests/python) need numpy and safetensors; the Python package (python/) is
+# built by maturin and runs on gymnasium.
+if ! python3 -c "import numpy, safetensors, gymnasium, maturin" 2>/dev/null; then
+  log "installing numpy, safetensors, gymnasium and maturin from PyPI"
+  python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore numpy safetensors gymnasium maturin
 fi
 
 if [ -f package-lock.json ]; then

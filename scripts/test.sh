@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Every test: formatting and lints (rustfmt; clippy, warnings as errors), the native workspace
-# tests, a few seconds of fuzzing per loader, the core build for wasm32, the web crate's tests
+# tests, the Python package's tests (Gymnasium's env checker among them), a few seconds of
+# fuzzing per loader, the core build for wasm32, the web crate's tests
 # in headless Chromium, and the playground end to end (playwright-core driving Debian's
 # Chromium). Ends with one summed "N passed, N failed" line.
 set -uo pipefail
@@ -22,6 +23,10 @@ run() {
 run fmt cargo fmt --all --check
 run clippy cargo clippy --workspace --all-targets -- -D warnings
 run native cargo test --workspace
+# The Python package, built by maturin and installed, then Gymnasium's checker and the rest.
+run python-install python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore \
+  --no-build-isolation ./python
+run python python3 tests/python/test_gym.py "${CARGO_TARGET_DIR:-target}/debug/acssil"
 # A bounded libFuzzer run of every loader's harness (scripts/fuzz.sh SECONDS for longer).
 run fuzz bash scripts/fuzz.sh 5
 # Debug info only bloats the wasm test module (and slows wasm-bindgen); both wasm steps use

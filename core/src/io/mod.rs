@@ -65,6 +65,11 @@ pub fn foreign_format(expected: &str, found: Option<&str>) -> String {
     }
 }
 
+/// The task a file's metadata names, if it is a safetensors file that names one.
+pub fn named_task(bytes: &[u8]) -> Option<crate::env::Task> {
+    open(bytes).ok()?.1.get("task")?.parse().ok()
+}
+
 /// Why a file's metadata does not name the expected kind of file.
 pub(crate) enum HeaderProblem {
     Format(Option<String>),
