@@ -1,8 +1,10 @@
 """Env steps per second from Python (the installed `acssil` package), for one env and for the
 vector env of 2 copies, beside `acssil bench env` (Rust, one thread) run in the same process
-tree, with random actions and the resets every 50 steps included on both sides.
+tree, with random actions and the resets every 50 steps included on both sides; each number is
+the median of 3 measurements.
 Usage: python3 scripts/bench-python.py ACSSIL_BINARY [STEPS per measurement, default 20000]"""
 import json
+import statistics
 import subprocess
 import sys
 import time
@@ -46,11 +48,15 @@ def vector(task, n):
     return len(actions) * n / (time.perf_counter() - start)
 
 
+def median(measure, *args):
+    return statistics.median(measure(*args) for _ in range(3))
+
+
 print("| task | Rust `bench env` | Python, gym.make | ratio | Python, unwrapped | vector env, 2 copies | vector / one env |")
 print("|---|---|---|---|---|---|---|")
 for env_id, task in acssil.ENV_IDS.items():
-    r = rust(task)
-    wrapped = single(gym.make(env_id))
-    raw = single(gym.make(env_id).unwrapped)
-    vec = vector(task, 2)
+    r = median(rust, task)
+    wrapped = median(lambda: single(gym.make(env_id)))
+    raw = median(lambda: single(gym.make(env_id).unwrapped))
+    vec = median(vector, task, 2)
     print(f"| {task} | {r:,.0f} | {wrapped:,.0f} | {wrapped / r:.2f} | {raw:,.0f} | {vec:,.0f} | {vec / wrapped:.2f} |")

@@ -104,6 +104,9 @@ class AcssilVecEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._seeded = False
+        # These tasks never terminate: one read-only array serves every step.
+        self._never_terminated = np.zeros(num_envs, dtype=bool)
+        self._never_terminated.flags.writeable = False
 
     def _obs(self, o, ag, g):
         return {"observation": o, "achieved_goal": ag, "desired_goal": g}
@@ -117,13 +120,11 @@ class AcssilVecEnv(VectorEnv):
         else:
             seeds = None
         o, ag, g, _, success, _ = self._env.reset(seeds)
-        return self._obs(o, ag, g), {"is_success": success.astype(np.float32)}
+        return self._obs(o, ag, g), {"is_success": success}
 
     def step(self, actions):
-        a = np.ascontiguousarray(np.asarray(actions, dtype=np.float32))
-        o, ag, g, reward, success, truncated = self._env.step(a)
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        return self._obs(o, ag, g), reward, terminated, truncated, {"is_success": success.astype(np.float32)}
+        o, ag, g, reward, success, truncated = self._env.step(np.asarray(actions, dtype=np.float32))
+        return self._obs(o, ag, g), reward, self._never_terminated, truncated, {"is_success": success}
 
     def compute_reward(self, achieved_goal, desired_goal, info):
         return _rewards(self.task, achieved_goal, desired_goal)

@@ -6,11 +6,15 @@ use acssil_core::env::expert::Expert;
 use acssil_core::env::{self, GoalObs, Task, GOAL_DIM, MAX_STEPS};
 use acssil_core::io::demos as demo_file;
 use acssil_core::seed::{stream, Rng32, Stream};
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use rayon::prelude::*;
+
+mod pool;
+use pool::{Chunk, Pool};
 
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -124,15 +128,62 @@ impl Env {
     }
 }
 
-/// N envs of one task, stepped together on up to one thread per core with the GIL released.
-/// An episode that ended is reset on the next step (Gymnasium's next-step autoreset): that
-/// step's action is ignored and its reward is 0.
+/// N envs of one task, stepped together on up to one thread per core (`pool.rs`) with the
+/// GIL released. An episode that ended is reset on the next step (Gymnasium's next-step
+/// autoreset): that step's action is ignored and its reward is 0.
 #[pyclass(module = "acssil._acssil")]
 struct VecEnv {
     task: Task,
+    num_envs: usize,
+    pool: Pool<EnvChunk>,
+}
+
+type Outcome = Result<(GoalObs, f32, bool, bool), String>;
+
+/// What a chunk's envs do next.
+enum Job {
+    Idle,
+    Reset(Vec<Option<u64>>),
+    /// Their rows of the actions, flat.
+    Step(Vec<f32>),
+}
+
+/// The envs one thread steps, their job and its outcomes.
+struct EnvChunk {
     envs: Vec<Episodes>,
     ended: Vec<bool>,
-    pool: rayon::ThreadPool,
+    job: Job,
+    out: Vec<Outcome>,
+}
+
+impl Chunk for EnvChunk {
+    fn run(&mut self) {
+        self.out.clear();
+        match std::mem::replace(&mut self.job, Job::Idle) {
+            Job::Idle => {}
+            Job::Reset(seeds) => {
+                for ((e, ended), seed) in self.envs.iter_mut().zip(&mut self.ended).zip(seeds) {
+                    *ended = false;
+                    self.out.push(e.reset(seed).map(|obs| (obs, 0.0, false, false)));
+                }
+            }
+            Job::Step(actions) => {
+                let a = actions.len() / self.envs.len().max(1);
+                for ((e, ended), action) in self.envs.iter_mut().zip(&mut self.ended).zip(actions.chunks_exact(a)) {
+                    let outcome = if *ended {
+                        *ended = false;
+                        e.reset(None).map(|obs| (obs, 0.0, false, false))
+                    } else {
+                        e.step(action).map(|s| {
+                            *ended = s.truncated;
+                            (s.obs, s.reward, s.success, s.truncated)
+                        })
+                    };
+                    self.out.push(outcome);
+                }
+            }
+        }
+    }
 }
 
 /// Flat rows of the N envs' observations, goals, rewards and flags.
@@ -142,19 +193,9 @@ struct Batch {
     ag: Vec<f32>,
     g: Vec<f32>,
     reward: Vec<f32>,
-    success: Vec<bool>,
+    /// 1.0 or 0.0, as `info["is_success"]` holds it.
+    success: Vec<f32>,
     truncated: Vec<bool>,
-}
-
-impl Batch {
-    fn push(&mut self, obs: &GoalObs, reward: f32, success: bool, truncated: bool) {
-        self.obs.extend_from_slice(&obs.observation);
-        self.ag.extend_from_slice(&obs.achieved_goal);
-        self.g.extend_from_slice(&obs.desired_goal);
-        self.reward.push(reward);
-        self.success.push(success);
-        self.truncated.push(truncated);
-    }
 }
 
 type StepArrays<'py> = (
@@ -162,17 +203,43 @@ type StepArrays<'py> = (
     Bound<'py, PyArray2<f32>>,
     Bound<'py, PyArray2<f32>>,
     Bound<'py, PyArray1<f32>>,
-    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<f32>>,
     Bound<'py, PyArray1<bool>>,
 );
 
 impl VecEnv {
-    fn to_arrays<'py>(&self, py: Python<'py>, b: Batch) -> PyResult<StepArrays<'py>> {
-        let n = self.envs.len();
+    /// Runs the jobs `job(chunk start, chunk size)` gives with the GIL released, and gathers
+    /// the outcomes in env order.
+    fn run<'py>(&self, py: Python<'py>, job: impl Fn(usize, usize) -> Job) -> PyResult<StepArrays<'py>> {
+        let mut start = 0;
+        for mut chunk in self.pool.chunks() {
+            chunk.job = job(start, chunk.envs.len());
+            start += chunk.envs.len();
+        }
+        if !py.detach(|| self.pool.run()) {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err("an env panicked (a defect of acssil)"));
+        }
+        let mut b = Batch::default();
+        for chunk in self.pool.chunks() {
+            for outcome in &chunk.out {
+                let (obs, reward, success, truncated) = outcome.as_ref().map_err(value_error)?;
+                b.obs.extend_from_slice(&obs.observation);
+                b.ag.extend_from_slice(&obs.achieved_goal);
+                b.g.extend_from_slice(&obs.desired_goal);
+                b.reward.push(*reward);
+                b.success.push(f32::from(u8::from(*success)));
+                b.truncated.push(*truncated);
+            }
+        }
+        let n = self.num_envs;
+        // One array object each (a reshape would make a second): Python steps this often.
+        let rows = |v: Vec<f32>, width: usize| -> PyResult<Bound<'py, PyArray2<f32>>> {
+            Ok(numpy::ndarray::Array2::from_shape_vec((n, width), v).map_err(value_error)?.into_pyarray(py))
+        };
         Ok((
-            PyArray1::from_vec(py, b.obs).reshape([n, self.task.obs_dim()])?,
-            PyArray1::from_vec(py, b.ag).reshape([n, GOAL_DIM])?,
-            PyArray1::from_vec(py, b.g).reshape([n, GOAL_DIM])?,
+            rows(b.obs, self.task.obs_dim())?,
+            rows(b.ag, GOAL_DIM)?,
+            rows(b.g, GOAL_DIM)?,
             PyArray1::from_vec(py, b.reward),
             PyArray1::from_vec(py, b.success),
             PyArray1::from_vec(py, b.truncated),
@@ -189,42 +256,41 @@ impl VecEnv {
             return Err(value_error("num_envs must be at least 1"));
         }
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(num_envs.min(cores)).build().map_err(value_error)?;
-        let envs = (0..num_envs).map(|_| Episodes::new(task)).collect();
-        Ok(VecEnv { task, envs, ended: vec![false; num_envs], pool })
+        let threads = num_envs.min(cores);
+        let chunks = (0..threads)
+            .map(|t| {
+                let size = num_envs / threads + usize::from(t < num_envs % threads);
+                EnvChunk {
+                    envs: (0..size).map(|_| Episodes::new(task)).collect(),
+                    ended: vec![false; size],
+                    job: Job::Idle,
+                    out: vec![],
+                }
+            })
+            .collect();
+        Ok(VecEnv { task, num_envs, pool: Pool::new(chunks) })
     }
 
     #[getter]
     fn num_envs(&self) -> usize {
-        self.envs.len()
+        self.num_envs
     }
 
     /// Resets every env: env i to episode 0 of `acssil eval --seed seeds[i]` (None: the
-    /// next episode of each).
+    /// next episode of each). Returns the observations, goals and zero rewards and flags.
     #[pyo3(signature = (seeds=None))]
     fn reset<'py>(&mut self, py: Python<'py>, seeds: Option<Vec<u64>>) -> PyResult<StepArrays<'py>> {
         if let Some(s) = &seeds {
-            if s.len() != self.envs.len() {
-                return Err(value_error(format!("{} seeds for {} envs", s.len(), self.envs.len())));
+            if s.len() != self.num_envs {
+                return Err(value_error(format!("{} seeds for {} envs", s.len(), self.num_envs)));
             }
         }
-        let (envs, pool) = (&mut self.envs, &self.pool);
-        let reset: Result<Vec<GoalObs>, String> = py.detach(|| {
-            pool.install(|| {
-                envs.par_iter_mut().enumerate().map(|(i, e)| e.reset(seeds.as_ref().map(|s| s[i]))).collect()
-            })
-        });
-        let mut batch = Batch::default();
-        for obs in reset.map_err(value_error)? {
-            batch.push(&obs, 0.0, false, false);
-        }
-        self.ended.iter_mut().for_each(|e| *e = false);
-        self.to_arrays(py, batch)
+        self.run(py, |start, size| Job::Reset((start..start + size).map(|i| seeds.as_ref().map(|s| s[i])).collect()))
     }
 
     /// Steps every env with its row of `actions` [N, A].
     fn step<'py>(&mut self, py: Python<'py>, actions: PyReadonlyArray2<'py, f32>) -> PyResult<StepArrays<'py>> {
-        let (n, a) = (self.envs.len(), self.task.act_dim());
+        let (n, a) = (self.num_envs, self.task.act_dim());
         if actions.shape() != [n, a] {
             return Err(value_error(format!(
                 "actions have shape {:?}, but {n} envs of {} take [{n}, {a}]",
@@ -232,41 +298,19 @@ impl VecEnv {
                 self.task
             )));
         }
-        let flat = actions.to_vec()?;
-        let (envs, ended, pool) = (&mut self.envs, &mut self.ended, &self.pool);
-        type Outcome = Result<(GoalObs, f32, bool, bool), String>;
-        let outcomes: Vec<Outcome> = py.detach(|| {
-            pool.install(|| {
-                envs.par_iter_mut()
-                    .zip(ended.par_iter_mut())
-                    .zip(flat.par_chunks_exact(a))
-                    .map(|((e, ended), action)| {
-                        if *ended {
-                            *ended = false;
-                            return Ok((e.reset(None)?, 0.0, false, false));
-                        }
-                        let s = e.step(action)?;
-                        *ended = s.truncated;
-                        Ok((s.obs, s.reward, s.success, s.truncated))
-                    })
-                    .collect()
-            })
-        });
-        let mut batch = Batch::default();
-        for outcome in outcomes {
-            let (obs, reward, success, truncated) = outcome.map_err(value_error)?;
-            batch.push(&obs, reward, success, truncated);
-        }
-        self.to_arrays(py, batch)
+        let flat = actions.as_slice().map(<[f32]>::to_vec).or_else(|_| actions.to_vec())?;
+        self.run(py, |start, size| Job::Step(flat[start * a..(start + size) * a].to_vec()))
     }
 
     /// The expert's action for each env's current state, [N, A].
     fn expert_actions<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let mut flat = Vec::with_capacity(self.envs.len() * self.task.act_dim());
-        for e in &mut self.envs {
-            flat.extend(e.expert_action().map_err(value_error)?);
+        let mut flat = Vec::with_capacity(self.num_envs * self.task.act_dim());
+        for mut chunk in self.pool.chunks() {
+            for e in &mut chunk.envs {
+                flat.extend(e.expert_action().map_err(value_error)?);
+            }
         }
-        PyArray1::from_vec(py, flat).reshape([self.envs.len(), self.task.act_dim()])
+        PyArray1::from_vec(py, flat).reshape([self.num_envs, self.task.act_dim()])
     }
 }
 
