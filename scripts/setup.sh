@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs, idempotently, everything a fresh machine of this kind lacks to build, run and test
 # acssil: the wasm32 target, wasm-bindgen-cli at Cargo.lock's wasm-bindgen version, Debian's
-# chromium, chromium-driver, slurm-wlm and munge, numpy and safetensors, and the npm packages.
+# chromium, chromium-driver, slurm-wlm and munge, numpy, safetensors, gymnasium and maturin,
+# rustfmt and clippy, and the npm packages.
 # Only crates.io, Debian, PyPI and npm are used.
 set -euo pipefail
 cd "$(dirname "$0")/.."
