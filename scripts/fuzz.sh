@@ -26,7 +26,9 @@ shipped() {
   case $1 in
     demos) ls assets/demos/*.safetensors ;;
     policy) ls assets/policies/*.safetensors ;;
-    web_drop) ls assets/policies/needle-pick.safetensors assets/demos/needle-pick.safetensors ;;
+    # Not the shipped demos: playing one back first replays the expert over all 100 episodes
+    # to find their seeds (a second per input); fuzz/seeds has a one-episode file.
+    web_drop) ls assets/policies/needle-pick.safetensors ;;
   esac
 }
 
