@@ -18,6 +18,7 @@ import torch
 from stable_baselines3 import DDPG, HerReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 import acssil
 
@@ -29,11 +30,12 @@ torch.set_num_threads(1)
 
 def success_rate(model, episodes=20):
     env = gym.make("acssil/NeedlePick-v0")
+    norm = model.get_vec_normalize_env()
     wins = 0
     for e in range(episodes):
         obs, _ = env.reset(seed=seed) if e == 0 else env.reset()
         for _ in range(acssil.MAX_STEPS):
-            action, _ = model.predict(obs, deterministic=True)
+            action, _ = model.predict(norm.normalize_obs(obs), deterministic=True)
             obs, _, _, _, info = env.step(action)
         wins += info["is_success"] == 1.0
     return wins / episodes
@@ -42,7 +44,7 @@ def success_rate(model, episodes=20):
 def preload_demos(model, path):
     """Every demo transition into the HER buffer, episode by episode, as the env would add them."""
     d = acssil.load_demos(path, with_actions=True)
-    env = model.get_env().envs[0].unwrapped
+    env = model.get_vec_normalize_env().venv.envs[0].unwrapped
     buffer = model.replay_buffer
     for e in range(d["episodes"]):
         for t in range(acssil.MAX_STEPS):
@@ -67,7 +69,10 @@ class Report(BaseCallback):
         return True
 
 
-env = gym.make("acssil/NeedlePick-v0")
+# Observations normalised by running statistics, clipped to 5, as the DEX code (and ours) does;
+# without it DDPG + HER learns nothing here in 30K steps. The buffer keeps raw observations
+# (SB3 normalises at sampling), so the demos go in raw.
+env = VecNormalize(DummyVecEnv([lambda: gym.make("acssil/NeedlePick-v0")]), norm_reward=False, clip_obs=5.0, gamma=0.99)
 model = DDPG(
     "MultiInputPolicy",
     env,

@@ -10,6 +10,8 @@ cd "$(dirname "$0")/.."
 logs=$(mktemp -d)
 # The tests' scratch folders go to one temporary folder, removed at the end.
 TMPDIR=$(mktemp -d)
+# Open to the munge user that the sweep test's one-node Slurm runs as (mktemp makes it 0700).
+chmod 755 "$TMPDIR"
 export TMPDIR
 trap 'rm -rf "$TMPDIR"' EXIT
 status=0
