@@ -82,3 +82,20 @@ fn headers_claiming_10_12_elements_are_refused_before_allocating() {
     let err = format!("{:#}", loaded.err().expect("refused"));
     assert!(err.contains("it holds 1000000000000 replay episodes"), "{err}");
 }
+
+/// The crash an outside try found (3 of 200 mutated checkpoints): NaN bytes in the weights made
+/// `acssil train --resume` panic at the first action ("actions are clipped and finite"). Now the
+/// checkpoint is refused by name, and a NaN action in training is an error, not a panic.
+#[test]
+fn nan_weights_in_a_checkpoint_are_refused_not_panicked_on() {
+    let mut bytes = seed("checkpoint", "base-ac-tiny.safetensors");
+    let offset = {
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        st.tensor("actor.0").unwrap().data().as_ptr() as usize - bytes.as_ptr() as usize
+    };
+    bytes[offset + 8..offset + 12].copy_from_slice(&f32::NAN.to_le_bytes());
+    let loaded = acssil_trainer::checkpoint::from_bytes(&bytes, |_| Ok(acssil_core::demos::LearnerDemos::None));
+    let err = format!("{:#}", loaded.err().expect("refused"));
+    assert!(err.contains("tensor actor.0 holds a NaN or infinite value at index 2"), "{err}");
+    acssil_fuzz::checkpoint(&bytes);
+}

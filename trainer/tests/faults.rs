@@ -45,7 +45,7 @@ fn same_run(a: &Path, b: &Path) {
     assert!(policy(a) == policy(b), "policy bytes differ");
 }
 
-/// A stop between two train rows (1,000 steps logged every 100, stopped at 150) resumes the
+/// A stop between two train rows (600 steps logged every 100, stopped at 150) resumes the
 /// window's running averages: metrics.csv is the uninterrupted run's plus the eval row of 150.
 #[test]
 fn a_stop_mid_window_resumes_its_averages() {
