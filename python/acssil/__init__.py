@@ -41,6 +41,10 @@ def _spaces(env):
     return observation, action
 
 
+def _obs(o, ag, g):
+    return {"observation": o, "achieved_goal": ag, "desired_goal": g}
+
+
 def _rewards(task, achieved_goal, desired_goal):
     ag = np.asarray(achieved_goal, dtype=np.float32)
     g = np.asarray(desired_goal, dtype=np.float32)
@@ -62,23 +66,20 @@ class AcssilEnv(gym.Env):
         self.render_mode = render_mode
         self._seeded = False
 
-    def _obs(self, o, ag, g):
-        return {"observation": o, "achieved_goal": ag, "desired_goal": g}
-
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         if seed is None and not self._seeded:
             seed = int(self.np_random.integers(2**63))
         self._seeded = True
         o, ag, g = self._env.reset(seed)
-        return self._obs(o, ag, g), {"is_success": 0.0}
+        return _obs(o, ag, g), {"is_success": 0.0}
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float32)
         if a.ndim != 1:  # a flat action of another length gets the env's own refusal
             raise ValueError(f"action has shape {a.shape}, but {self.task} takes {self.action_space.shape[0]} values")
         o, ag, g, reward, success, truncated = self._env.step(np.ascontiguousarray(a))
-        return self._obs(o, ag, g), float(reward), False, bool(truncated), {"is_success": float(success)}
+        return _obs(o, ag, g), float(reward), False, bool(truncated), {"is_success": float(success)}
 
     def compute_reward(self, achieved_goal, desired_goal, info):
         """0 where the achieved goal is within the task's tolerance of the desired one, else -1."""
@@ -108,9 +109,6 @@ class AcssilVecEnv(VectorEnv):
         self._never_terminated = np.zeros(num_envs, dtype=bool)
         self._never_terminated.flags.writeable = False
 
-    def _obs(self, o, ag, g):
-        return {"observation": o, "achieved_goal": ag, "desired_goal": g}
-
     def reset(self, *, seed=None, options=None):
         if seed is None and not self._seeded:
             seed = int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)
@@ -120,11 +118,11 @@ class AcssilVecEnv(VectorEnv):
         else:
             seeds = None
         o, ag, g, _, success, _ = self._env.reset(seeds)
-        return self._obs(o, ag, g), {"is_success": success}
+        return _obs(o, ag, g), {"is_success": success}
 
     def step(self, actions):
         o, ag, g, reward, success, truncated = self._env.step(np.asarray(actions, dtype=np.float32))
-        return self._obs(o, ag, g), reward, self._never_terminated, truncated, {"is_success": success}
+        return _obs(o, ag, g), reward, self._never_terminated, truncated, {"is_success": success}
 
     def compute_reward(self, achieved_goal, desired_goal, info):
         return _rewards(self.task, achieved_goal, desired_goal)

@@ -60,6 +60,9 @@ impl Episodes {
 
 type Arrays<'py> = (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>);
 
+/// `Env.step`'s observation, goals, reward, success and truncation.
+type EnvStep<'py> = (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>, f32, bool, bool);
+
 fn arrays<'py>(py: Python<'py>, obs: &GoalObs) -> Arrays<'py> {
     (
         PyArray1::from_slice(py, &obs.observation),
@@ -107,13 +110,7 @@ impl Env {
     }
 
     /// (observation, achieved_goal, desired_goal, reward, success, truncated).
-    #[allow(clippy::type_complexity)]
-    fn step<'py>(
-        &mut self,
-        py: Python<'py>,
-        action: PyReadonlyArray1<'py, f32>,
-    ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>, f32, bool, bool)>
-    {
+    fn step<'py>(&mut self, py: Python<'py>, action: PyReadonlyArray1<'py, f32>) -> PyResult<EnvStep<'py>> {
         let action = action.to_vec()?;
         let inner = &mut self.inner;
         let step = py.detach(|| inner.step(&action)).map_err(value_error)?;
