@@ -1,7 +1,7 @@
 //! One harness per loader of a file users pass around: demo files (both views), policy files,
-//! checkpoints, TOML configs, `--set` values and the playground's dropped file. Each takes any
-//! bytes and must end in a value or an error: a panic, an abort, an unbounded allocation or a
-//! hang is a defect. libFuzzer drives them (`scripts/fuzz.sh`); `cargo test` replays the seeds
+//! checkpoints, TOML configs, `--set` values, sweep grids and the playground's dropped file.
+//! Each takes any bytes and must end in a value or an error: a panic, an abort, an unbounded
+//! allocation or a hang is a defect. libFuzzer drives them (`scripts/fuzz.sh`); `cargo test` replays the seeds
 //! and every crash found (`tests/regressions.rs`).
 
 use acssil_core::config::Config;
@@ -10,7 +10,7 @@ use acssil_core::io::{demos as demo_file, policy as policy_file};
 use acssil_core::learn::eval::evaluate;
 
 /// The names of the harnesses, as the fuzz binaries and the seed folders are named.
-pub const TARGETS: [&str; 6] = ["demos", "policy", "checkpoint", "config", "set", "web_drop"];
+pub const TARGETS: [&str; 7] = ["demos", "policy", "checkpoint", "config", "set", "grid", "web_drop"];
 
 /// Runs harness `target` on `data`.
 pub fn run(target: &str, data: &[u8]) {
@@ -20,6 +20,7 @@ pub fn run(target: &str, data: &[u8]) {
         "checkpoint" => checkpoint(data),
         "config" => config(data),
         "set" => set(data),
+        "grid" => grid(data),
         "web_drop" => web_drop(data),
         other => panic!("no harness {other}"),
     }
@@ -66,6 +67,12 @@ pub fn set(data: &[u8]) {
     if let Ok(cfg) = acssil_trainer::train::apply_set(&Config::default(), assignment) {
         let _ = cfg.check();
     }
+}
+
+/// A sweep grid's text, as `acssil sweep --grid` reads it.
+pub fn grid(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    let _ = acssil_trainer::sweep::Grid::parse(text, std::path::Path::new("fuzzed.toml"), None);
 }
 
 /// A file dropped on the playground: tried as a policy, then as demos (as index.html does);

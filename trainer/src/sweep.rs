@@ -130,6 +130,9 @@ impl Cell {
     }
 }
 
+/// Far beyond any grid a cluster runs (the paper's is 440), and small enough to check quickly.
+const MAX_GRID_RUNS: u128 = 100_000;
+
 pub struct Grid {
     pub out: PathBuf,
     pub cells: Vec<Cell>,
@@ -140,7 +143,20 @@ impl Grid {
     /// key (through the same `--set` path as `acssil train`), no folder claimed twice.
     pub fn load(path: &Path, out: Option<&Path>) -> anyhow::Result<Grid> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading grid {}", path.display()))?;
-        let file: GridFile = toml::from_str(&text).with_context(|| format!("grid {}", path.display()))?;
+        Grid::parse(&text, path, out)
+    }
+
+    /// `load` of a grid file's text (`path` names it in messages; the fuzz harness calls this).
+    pub fn parse(text: &str, path: &Path, out: Option<&Path>) -> anyhow::Result<Grid> {
+        let file: GridFile = toml::from_str(text).with_context(|| format!("grid {}", path.display()))?;
+        let runs = file.cells.iter().map(|b| {
+            let variants = b.variants.len().max(1);
+            [b.tasks.len(), b.methods.len(), variants, b.seeds.len()].iter().fold(1u128, |n, &k| n * k as u128)
+        });
+        let total: u128 = runs.sum();
+        if total > MAX_GRID_RUNS {
+            bail!("grid {}: {total} runs listed; a grid holds at most {MAX_GRID_RUNS}", path.display());
+        }
         let out = out.map(Path::to_path_buf).unwrap_or(file.out);
         let settings = assignments(&file.settings, "")?;
         let mut variants = BTreeMap::new();

@@ -210,9 +210,17 @@ fn a_grid_that_cannot_run_is_refused_with_a_reason() {
         ("[settings]\n\"ssil.k_neighbors\" = 3\n[[cells]]\ntasks = [\"needle-pick\"]\nmethods = [\"ac-ssil\"]\nseeds = [1]\n", "unknown config key 'k_neighbors'"),
         ("[[cells]]\ntasks = [\"needle-pick\"]\nmethods = [\"ac-ssil\"]\nseed = [1]\n", "unknown field `seed`"),
         ("cells = []\n", "no runs"),
+        // 4 x 10 x 50 x 60 = 120,000 runs: refused before a single config is built.
+        (
+            "[[cells]]\ntasks = [\"needle-pick\", \"gauze-retrieve\", \"peg-transfer\", \"needle-regrasp\"]\nmethods = [\"ac-ssil\", \"dex\", \"base-ac\", \"amp\", \"awac\", \"col\", \"ddpgbc\", \"ac-bc\", \"ac-std\", \"actor-ssil\"]\nvariants = [VARIANTS]\nseeds = [SEEDS]\n",
+            "120000 runs listed; a grid holds at most 100000",
+        ),
     ];
     for (i, (body, expected)) in cases.iter().enumerate() {
         let grid = dir.join(format!("bad{i}.toml"));
+        let variants: Vec<String> = (0..50).map(|v| format!("\"v{v}\"")).collect();
+        let seeds: Vec<String> = (0..60).map(|s| s.to_string()).collect();
+        let body = body.replace("VARIANTS", &variants.join(", ")).replace("SEEDS", &seeds.join(", "));
         std::fs::write(&grid, format!("{base}{body}")).unwrap();
         let o = sweep(&grid, &dir.join("out"), &["--status"]);
         assert_eq!(o.status.code(), Some(2), "{body}: {}", text(&o));
