@@ -135,6 +135,10 @@ struct VecEnv {
     pool: Pool<EnvChunk>,
 }
 
+/// More copies than any machine has cores for, few enough that a typo cannot exhaust memory
+/// (each env holds a physics world) and take the interpreter down with it.
+const MAX_ENVS: usize = 4096;
+
 type Outcome = Result<(GoalObs, f32, bool, bool), String>;
 
 /// What a chunk's envs do next.
@@ -249,8 +253,8 @@ impl VecEnv {
     #[new]
     fn new(task: &str, num_envs: usize) -> PyResult<Self> {
         let task = parse_task(task)?;
-        if num_envs == 0 {
-            return Err(value_error("num_envs must be at least 1"));
+        if !(1..=MAX_ENVS).contains(&num_envs) {
+            return Err(value_error(format!("num_envs = {num_envs} is outside 1..={MAX_ENVS}")));
         }
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = num_envs.min(cores);

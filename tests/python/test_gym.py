@@ -159,6 +159,12 @@ def bad_input_raises_with_the_command_lines_message():
             except ValueError as e:
                 o = cli("train", "--task", "needle-pick", "--demos", path, "--steps", "100", "--out", os.path.join(d, "run"))
                 assert o.returncode == 2 and str(e) in o.stderr, (str(e), o.stderr)
+    for n in (0, 10**9):
+        try:
+            acssil.make_vec("needle-pick", n)
+            raise AssertionError(f"{n} envs were accepted")
+        except ValueError as e:
+            assert "outside 1..=4096" in str(e), e
     state_only = os.path.join(ROOT, "fuzz/seeds/demos/needle-regrasp-1-state-only.safetensors")
     demos = acssil.load_demos(state_only)
     assert demos["task"] == "needle-regrasp" and demos["observation"].shape == (1, 51, 35) and "action" not in demos
