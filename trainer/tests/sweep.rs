@@ -126,9 +126,17 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
     assert!(Command::new("kill").args(["-9", "--"]).arg(format!("-{}", child.id())).status().unwrap().success());
     child.wait().unwrap();
 
-    let status = sweep(&smoke_grid(), &local, &["--status"]);
-    assert!(status.status.success(), "{}", text(&status));
-    let status = text(&status);
+    // The kill reaches the workers asynchronously; their locks go when they have exited.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let status = loop {
+        let status = sweep(&smoke_grid(), &local, &["--status"]);
+        assert!(status.status.success(), "{}", text(&status));
+        let status = text(&status);
+        if !status.contains(" running ") || std::time::Instant::now() > deadline {
+            break status;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
     assert!(status.contains(" interrupted "), "a killed run reads as interrupted: {status}");
     assert!(status.contains("8 runs under"), "{status}");
 
