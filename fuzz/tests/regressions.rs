@@ -96,6 +96,6 @@ fn nan_weights_in_a_checkpoint_are_refused_not_panicked_on() {
     bytes[offset + 8..offset + 12].copy_from_slice(&f32::NAN.to_le_bytes());
     let loaded = acssil_trainer::checkpoint::from_bytes(&bytes, |_| Ok(acssil_core::demos::LearnerDemos::None));
     let err = format!("{:#}", loaded.err().expect("refused"));
-    assert!(err.contains("tensor actor.0 holds a NaN or infinite value at index 2"), "{err}");
+    assert!(err.contains("tensor 'actor.0' holds a NaN or infinite value at flat index 2"), "{err}");
     acssil_fuzz::checkpoint(&bytes);
 }

@@ -7,15 +7,13 @@ use std::path::Path;
 use acssil_core::config::Config;
 use acssil_core::demos::LearnerDemos;
 use acssil_core::env::{GOAL_DIM, MAX_STEPS};
-use acssil_core::io::foreign_format;
-use acssil_core::io::write_f32_tensors;
+use acssil_core::io::{foreign_format, read_f32, write_f32_tensors};
 use acssil_core::learn::idm::IdmState;
 use acssil_core::learn::norm::Normalizer;
 use acssil_core::learn::trainer::{Streams, Trainer};
 use anyhow::{bail, Context};
-use safetensors::tensor::TensorView;
-use safetensors::{Dtype, SafeTensors};
-use std::collections::BTreeMap;
+use safetensors::SafeTensors;
+use std::collections::BTreeSet;
 
 use crate::train::Window;
 use serde::{Deserialize, Serialize};
@@ -103,45 +101,34 @@ pub fn save(path: &Path, t: &Trainer, progress: &Progress) -> anyhow::Result<()>
 /// The replay buffer's arrays, stored beside the learner's parameters.
 const REPLAY_TENSORS: [&str; 4] = ["replay.obs", "replay.ag", "replay.g", "replay.actions"];
 
-/// Every tensor of the file by name, each checked to be a flat F32 array of finite values:
-/// the checks that need no config. Nothing is converted yet.
-fn tensor_views<'a>(st: &'a SafeTensors<'a>) -> anyhow::Result<BTreeMap<String, TensorView<'a>>> {
-    let mut views = BTreeMap::new();
-    for (name, view) in st.tensors() {
-        if view.dtype() != Dtype::F32 {
-            bail!("tensor {name} is of dtype {:?}; a checkpoint holds F32 only", view.dtype());
-        }
-        if view.shape().len() != 1 {
-            bail!("tensor {name} has shape {:?}; a checkpoint holds flat arrays", view.shape());
-        }
-        if let Some(i) = floats(view.data()).position(|v| !v.is_finite()) {
-            bail!("tensor {name} holds a NaN or infinite value at index {i}");
-        }
-        views.insert(name, view);
-    }
-    Ok(views)
+/// The file's tensors not yet taken: each is read (and checked) once, through core's reader,
+/// and any left over at the end is refused.
+struct Tensors<'a> {
+    st: &'a SafeTensors<'a>,
+    left: BTreeSet<String>,
 }
 
-fn floats(data: &[u8]) -> impl Iterator<Item = f32> + '_ {
-    data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-}
-
-/// Takes `name` out of `views`, refusing it when missing or of another length than `len`.
-fn take(views: &mut BTreeMap<String, TensorView<'_>>, name: &str, len: usize, what: &str) -> anyhow::Result<Vec<f32>> {
-    let view = views.remove(name).with_context(|| format!("tensor {name} is missing ({what})"))?;
-    let held = view.shape()[0];
-    if held != len {
-        bail!("tensor {name} holds {held} values; {what} has {len}");
+impl<'a> Tensors<'a> {
+    fn new(st: &'a SafeTensors<'a>) -> Tensors<'a> {
+        Tensors { st, left: st.names().into_iter().map(str::to_string).collect() }
     }
-    Ok(floats(view.data()).collect())
+
+    /// `name`'s values, refused when missing, not a flat F32 array of `len` values, or not
+    /// finite; `what` says what it should hold.
+    fn take(&mut self, name: &str, len: usize, what: &str) -> anyhow::Result<Vec<f32>> {
+        if !self.left.remove(name) {
+            bail!("tensor {name} is missing ({what})");
+        }
+        read_f32(self.st, name, &[len]).map_err(|e| anyhow::anyhow!("{e} ({what})"))
+    }
 }
 
 /// Overwrites every named parameter of the learner from the checkpoint, refusing a tensor
 /// that is missing or of another size than the learner's (a checkpoint of another shape).
-fn restore_params(views: &mut BTreeMap<String, TensorView<'_>>, t: &Trainer) -> anyhow::Result<()> {
+fn restore_params(tensors: &mut Tensors<'_>, t: &Trainer) -> anyhow::Result<()> {
     for (name, var) in t.params() {
         let what = format!("this run's {name} of shape {:?}", var.dims());
-        let values = take(views, &name, var.elem_count(), &what)?;
+        let values = tensors.take(&name, var.elem_count(), &what)?;
         var.set(&candle_core::Tensor::from_vec(values, var.shape(), var.device())?)?;
     }
     Ok(())
@@ -178,7 +165,7 @@ pub fn from_bytes(
     cfg.check().map_err(|e| anyhow::anyhow!("its config is refused: {e}"))?;
     let state: State = serde_json::from_str(md.get("state").context("its metadata has no state")?)
         .context("its state does not parse")?;
-    let mut views = tensor_views(&st)?;
+    let mut tensors = Tensors::new(&st);
     let (o, a) = (cfg.task.obs_dim(), cfg.task.act_dim());
     if state.env_steps != state.episodes.saturating_mul(MAX_STEPS as u64) || state.metrics_rows == 0 {
         bail!(
@@ -203,11 +190,11 @@ pub fn from_bytes(
     let what = format!("{n} replay episodes of {}", cfg.task);
     let mut replay_values = vec![];
     for (name, len) in REPLAY_TENSORS.iter().zip(replay_lens) {
-        replay_values.push(take(&mut views, name, len, &what)?);
+        replay_values.push(tensors.take(name, len, &what)?);
     }
     let mut t = Trainer::new(&cfg, demos(&cfg)?)?;
-    restore_params(&mut views, &t)?;
-    if let Some(extra) = views.keys().next() {
+    restore_params(&mut tensors, &t)?;
+    if let Some(extra) = tensors.left.first() {
         bail!("it holds tensor {extra}, which a {} run of this config does not have", cfg.method);
     }
     let mut steps = state.optimizer_steps;
@@ -261,10 +248,10 @@ mod tests {
         let same = base_ac(16);
         let actor = &same.learner.as_ddpg().unwrap().actor;
         actor.layers[0].0.set(&actor.layers[0].0.zeros_like().unwrap()).unwrap();
-        restore_params(&mut tensor_views(&st).unwrap(), &same).unwrap();
+        restore_params(&mut Tensors::new(&st), &same).unwrap();
         assert_eq!(same.learner.actor_vecs().unwrap(), saved.learner.actor_vecs().unwrap());
-        let err = restore_params(&mut tensor_views(&st).unwrap(), &base_ac(32)).unwrap_err().to_string();
-        assert!(err.contains("tensor actor.0 holds 352 values") && err.contains("[32, 22]"), "{err}");
+        let err = restore_params(&mut Tensors::new(&st), &base_ac(32)).unwrap_err().to_string();
+        assert!(err.contains("tensor 'actor.0' has shape [352], expected [704]") && err.contains("[32, 22]"), "{err}");
         let (back, _) = from_bytes(&bytes, |_| Ok(LearnerDemos::None)).unwrap();
         assert_eq!(back.learner.actor_vecs().unwrap(), saved.learner.actor_vecs().unwrap());
     }

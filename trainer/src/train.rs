@@ -301,8 +301,7 @@ impl Window {
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let (dir, mut trainer, progress) = match &args.resume {
         Some(dir) => {
-            let (run, mut trainer, progress) = resume_folder(dir)?;
-            let demos_path = run["demos"].as_str().map(PathBuf::from);
+            let Resumed { run, demos_path, mut trainer, progress } = resume_folder(dir)?;
             if let Some(s) = args.steps {
                 trainer.learner.cfg_mut().train.steps = s;
             }
@@ -508,7 +507,7 @@ fn truncate_metrics(path: &Path, rows: usize, step: u64) -> anyhow::Result<()> {
 /// The run in `dir`, refused with a reason when the folder is not one `--resume` can continue:
 /// no run.json, no checkpoint (a start that died before its first), a checkpoint of another
 /// run than the folder's config.toml.
-fn resume_folder(dir: &Path) -> anyhow::Result<(serde_json::Value, Trainer, checkpoint::Progress)> {
+fn resume_folder(dir: &Path) -> anyhow::Result<Resumed> {
     let d = dir.display();
     if !dir.is_dir() {
         bail!("{d} is not a folder");
@@ -544,5 +543,14 @@ fn resume_folder(dir: &Path) -> anyhow::Result<(serde_json::Value, Trainer, chec
             ckpt.display()
         );
     }
-    Ok((run, trainer, progress))
+    Ok(Resumed { run, demos_path, trainer, progress })
+}
+
+/// A run folder read back by `resume_folder`: its run.json, the demo file it names (None:
+/// the shipped demos), and the trainer at its checkpoint.
+struct Resumed {
+    run: serde_json::Value,
+    demos_path: Option<PathBuf>,
+    trainer: Trainer,
+    progress: checkpoint::Progress,
 }

@@ -253,7 +253,7 @@ fn resume_says_what_is_wrong_with_a_folder_or_checkpoint() {
     };
     bytes[offset..offset + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     std::fs::write(&path, &bytes).unwrap();
-    assert_refused(&resume(&nan, "400"), "tensor actor.0 holds a NaN or infinite value at index 0");
+    assert_refused(&resume(&nan, "400"), "tensor 'actor.0' holds a NaN or infinite value at flat index 0");
 
     // Another task's checkpoint in this folder.
     let other = fresh_dir("refuse-other-task");

@@ -1,14 +1,10 @@
 //! `acssil report` on hand-made run folders whose numbers are worked out below.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn fresh_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("acssil-report-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+mod common;
+use common::created_dir;
 
 const HEADER: &str = "step,episode,kind,train/success_rate,eval/success_rate,eval/return";
 
@@ -39,7 +35,7 @@ fn report(roots: &[&Path], out: &Path) -> std::process::Output {
 
 #[test]
 fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
-    let root = fresh_dir("runs");
+    let root = created_dir("runs");
     let runs = root.join("runs");
     for (seed, last) in [(1, 1.0), (2, 0.9), (3, 0.5)] {
         run(&runs, "needle-pick/ac-ssil", "needle-pick", "ac-ssil", seed, "", last, true);

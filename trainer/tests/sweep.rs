@@ -16,13 +16,6 @@ fn smoke_grid() -> PathBuf {
     repo().join("grids/smoke.toml")
 }
 
-fn fresh_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("acssil-sweep-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 fn sweep(grid: &Path, out: &Path, extra: &[&str]) -> Output {
     let mut c = Command::new(BIN);
     c.arg("sweep").arg("--grid").arg(grid).arg("--out").arg(out).args(extra);
@@ -46,7 +39,7 @@ const CELLS: [&str; 8] = [
 ];
 
 mod common;
-use common::metrics_without_clock;
+use common::{created_dir, metrics_without_clock};
 
 /// The one-node cluster, stopped by its pid files when the test ends, passed or not.
 struct Cluster {
@@ -88,7 +81,7 @@ impl Drop for Cluster {
 
 #[test]
 fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
-    let root = fresh_dir("grid");
+    let root = created_dir("grid");
     let local = root.join("local");
 
     // Killed (the sweep and its workers, -9) once some run has a checkpoint but no policy.
@@ -209,7 +202,7 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
 
 #[test]
 fn a_grid_that_cannot_run_is_refused_with_a_reason() {
-    let dir = fresh_dir("bad");
+    let dir = created_dir("bad");
     let base = "out = \"x\"\nsteps = 2000\n";
     let cases = [
         ("[[cells]]\ntasks = [\"needle-poke\"]\nmethods = [\"ac-ssil\"]\nseeds = [1]\n", "unknown task 'needle-poke'"),

@@ -99,8 +99,8 @@ pub(crate) fn check_header(
     Ok(())
 }
 
-/// Reads a tensor's f32 values, checking its dtype and shape.
-pub(crate) fn read_f32(st: &SafeTensors<'_>, name: &str, expected_shape: &[usize]) -> Result<Vec<f32>, TensorError> {
+/// Reads a tensor's f32 values, checking its dtype, its shape and that every value is finite.
+pub fn read_f32(st: &SafeTensors<'_>, name: &str, expected_shape: &[usize]) -> Result<Vec<f32>, TensorError> {
     let view = st.tensor(name).map_err(|_| TensorError::Missing(name.to_string()))?;
     if view.dtype() != Dtype::F32 {
         return Err(TensorError::Dtype { name: name.to_string(), found: format!("{:?}", view.dtype()) });

@@ -11,8 +11,15 @@ pub fn acssil(args: &[&str]) -> Output {
 
 /// An empty folder under the temp dir, named by test and process.
 pub fn fresh_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("acssil-train-{}-{name}", std::process::id()));
+    let d = std::env::temp_dir().join(format!("acssil-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// `fresh_dir`, created.
+pub fn created_dir(name: &str) -> PathBuf {
+    let d = fresh_dir(name);
+    std::fs::create_dir_all(&d).unwrap();
     d
 }
 
