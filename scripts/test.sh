@@ -15,11 +15,15 @@ chmod 755 "$TMPDIR"
 export TMPDIR
 trap 'rm -rf "$TMPDIR"' EXIT
 status=0
+# Each step's wall time, printed at the end: which step a slow (e.g. cold-cache) run spent on.
+timings=()
 run() {
   local name=$1; shift
   echo "== $name: $*"
+  local start=$SECONDS
   "$@" 2>&1 | tee "$logs/$name.log"
   local rc=${PIPESTATUS[0]}
+  timings+=("$name $((SECONDS - start))s")
   if [ "$rc" -ne 0 ]; then
     echo "== $name failed (exit $rc)"
     status=1
@@ -53,5 +57,6 @@ for suite in browser e2e; do
     status=1
   fi
 done
+echo "== times: $(IFS=,; echo "${timings[*]}" | sed 's/,/, /g')"
 echo "${passed:-0} passed, ${failed:-0} failed"
 exit $status
