@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Collects every finished run under runs/ that results/ does not hold yet,
-# through scripts/collect-run.sh, then rebuilds results/report. A grid's runs finish one by
-# one; this is the step to run after each batch of them.
+# Collects every finished run under runs/ that results/ does not hold yet, through
+# scripts/collect-run.sh, then rebuilds results/report, README's Table I and results/README's
+# table. A grid's runs finish one by one; this is the step to run after each batch of them.
 #
 # usage: scripts/collect-finished.sh [CORE]
 # ACSSIL (default target/release/acssil) names the binary, as for collect-run.sh.
