@@ -34,7 +34,10 @@ run fmt cargo fmt --all --check
 run clippy cargo clippy --workspace --all-targets -- -D warnings
 run native cargo test --workspace
 # The Python package, built by maturin and installed, then Gymnasium's checker and the rest.
-run python-install python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore \
+# Built in the dev profile, so that it reuses the native tests' build of core and its
+# dependencies instead of a release build of its own (minutes on a cold cache).
+MATURIN_PEP517_ARGS="--profile dev" \
+  run python-install python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore \
   --no-build-isolation ./python
 run python python3 tests/python/test_gym.py "${CARGO_TARGET_DIR:-target}/debug/acssil"
 # A bounded libFuzzer run of every loader's harness (scripts/fuzz.sh SECONDS for longer).
