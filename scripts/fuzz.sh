@@ -13,14 +13,17 @@ shift || true
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=(demos policy checkpoint config set grid web_drop)
 
-target_dir="${CARGO_TARGET_DIR:-$HOME/.cache/acssil-target}/fuzz"
-triple=$(rustc -vV | awk '/^host:/ {print $2}')
-# An explicit --target keeps the instrumentation out of build scripts and proc macros.
-RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
--Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
--Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Cdebug-assertions -Coverflow-checks" \
-  CARGO_TARGET_DIR="$target_dir" \
-  cargo build --quiet --release -p acssil-fuzz --features libfuzzer --bins --target "$triple"
+target_dir="${CARGO_TARGET_DIR:-$HOME/.cache/acssil-target}"
+# The dev profile's optimised dependencies, exactly as the native tests build them: the same
+# workspace-wide feature resolution (--workspace, then only the harnesses), so they are shared
+# rather than built a second time. Our crates go through the wrapper, which instruments them,
+# at opt-level 3 without debug info: settings that also give them their own artifacts beside
+# the tests' uninstrumented ones.
+bins=()
+for t in "${targets[@]}"; do bins+=(--bin "$t"); done
+RUSTC_WORKSPACE_WRAPPER="$PWD/scripts/fuzz-rustc.sh" CARGO_PROFILE_DEV_OPT_LEVEL=3 CARGO_PROFILE_DEV_DEBUG=false \
+  CARGO_TARGET_DIR="$target_dir" cargo build --quiet --workspace --features acssil-fuzz/libfuzzer "${bins[@]}"
+corpus_root="$target_dir/fuzz/corpus"
 
 shipped() {
   case $1 in
@@ -34,14 +37,14 @@ shipped() {
 
 failed=0
 for t in "${targets[@]}"; do
-  corpus="$target_dir/corpus/$t"
+  corpus="$corpus_root/$t"
   artifacts="fuzz/artifacts/$t"
   mkdir -p "$corpus" "$artifacts"
   cp -n fuzz/seeds/"$t"/* "$corpus"/
   for f in $(shipped "$t"); do cp -n "$f" "$corpus/shipped-$(basename "$f")"; done
-  log="$target_dir/$t.log"
+  log="$target_dir/fuzz/$t.log"
   # -rss_limit_mb catches an allocation a header talks it into; -timeout a hang.
-  if "$target_dir/$triple/release/$t" -max_total_time="$seconds" -rss_limit_mb=2048 -timeout=20 \
+  if "$target_dir/debug/$t" -max_total_time="$seconds" -rss_limit_mb=2048 -timeout=20 \
       -print_final_stats=1 -artifact_prefix="$artifacts/" "$corpus" > "$log" 2>&1; then
     status="no crash"
   else
