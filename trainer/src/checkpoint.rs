@@ -60,6 +60,19 @@ pub struct Progress {
     pub window: Window,
 }
 
+/// The env step a checkpoint was saved at, from its metadata alone (no tensor is checked):
+/// where an interrupted run resumes, as `acssil sweep --status` says.
+pub fn saved_step(path: &Path) -> anyhow::Result<u64> {
+    #[derive(Deserialize)]
+    struct Steps {
+        env_steps: u64,
+    }
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("not a safetensors file ({e})"))?;
+    let state = meta.metadata().as_ref().and_then(|md| md.get("state")).context("its metadata has no state")?;
+    Ok(serde_json::from_str::<Steps>(state).context("its state does not parse")?.env_steps)
+}
+
 pub fn save(path: &Path, t: &Trainer, progress: &Progress) -> anyhow::Result<()> {
     let a = &t.learner;
     let mut named: Vec<(String, Vec<f32>)> = vec![];

@@ -389,8 +389,12 @@ fn print_status(grid_path: &Path, grid: &Grid) -> anyhow::Result<()> {
         let (k, what) = match state {
             RunState::Finished => (0, format!("finished      {steps}/{steps}")),
             RunState::Interrupted { step } if running => (1, format!("running       {step}/{steps}")),
+            // metrics.csv runs ahead of the last checkpoint, where the run goes on from.
             RunState::Interrupted { step } => {
-                (1, format!("interrupted   {step}/{steps} (resumes from its checkpoint)"))
+                match crate::checkpoint::saved_step(&cell.dir.join("checkpoint.safetensors")) {
+                    Ok(saved) => (1, format!("interrupted   {step}/{steps} (resumes from step {saved})")),
+                    Err(e) => (1, format!("interrupted   {step}/{steps} (its checkpoint is unreadable: {e:#})")),
+                }
             }
             RunState::Unstarted { .. } if running => (1, format!("running       0/{steps}")),
             RunState::Unstarted { .. } => (2, format!("not started   0/{steps}")),

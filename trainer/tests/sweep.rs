@@ -131,6 +131,15 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
         std::thread::sleep(std::time::Duration::from_millis(100));
     };
     assert!(status.contains(" interrupted "), "a killed run reads as interrupted: {status}");
+    // It goes on from its last checkpoint (every 1,000 steps), which metrics.csv may be past.
+    for line in status.lines().filter(|l| l.contains(" interrupted ")) {
+        let resumes: u64 = line
+            .rsplit_once("resumes from step ")
+            .and_then(|(_, n)| n.strip_suffix(')')?.parse().ok())
+            .unwrap_or_else(|| panic!("{line}"));
+        let logged: u64 = line.split_whitespace().find_map(|w| w.split_once('/')?.0.parse().ok()).unwrap();
+        assert!(resumes > 0 && resumes % 1000 == 0 && resumes <= logged, "{line}");
+    }
     assert!(status.contains("8 runs under"), "{status}");
 
     let o = sweep(&smoke_grid(), &local, &["--jobs", "2"]);
