@@ -138,7 +138,7 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
             .and_then(|(_, n)| n.strip_suffix(')')?.parse().ok())
             .unwrap_or_else(|| panic!("{line}"));
         let logged: u64 = line.split_whitespace().find_map(|w| w.split_once('/')?.0.parse().ok()).unwrap();
-        assert!(resumes > 0 && resumes % 1000 == 0 && resumes <= logged, "{line}");
+        assert!(resumes > 0 && resumes.is_multiple_of(1000) && resumes <= logged, "{line}");
     }
     assert!(status.contains("8 runs under"), "{status}");
 
