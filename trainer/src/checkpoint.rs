@@ -68,9 +68,15 @@ pub fn saved_step(path: &Path) -> anyhow::Result<u64> {
         env_steps: u64,
     }
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("not a safetensors file ({e})"))?;
-    let state = meta.metadata().as_ref().and_then(|md| md.get("state")).context("its metadata has no state")?;
+    let md = metadata(&bytes)?;
+    let state = md.get("state").context("its metadata has no state")?;
     Ok(serde_json::from_str::<Steps>(state).context("its state does not parse")?.env_steps)
+}
+
+/// The file's safetensors metadata: its format, config and state.
+fn metadata(bytes: &[u8]) -> anyhow::Result<std::collections::HashMap<String, String>> {
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| anyhow::anyhow!("not a safetensors file ({e})"))?;
+    Ok(meta.metadata().clone().unwrap_or_default())
 }
 
 pub fn save(path: &Path, t: &Trainer, progress: &Progress) -> anyhow::Result<()> {
@@ -168,8 +174,7 @@ pub fn from_bytes(
     }
     let st = SafeTensors::deserialize(bytes)
         .map_err(|e| anyhow::anyhow!("not a safetensors file ({e}): it is cut off or corrupt"))?;
-    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| anyhow::anyhow!("not a safetensors file ({e})"))?;
-    let md = meta.metadata().clone().unwrap_or_default();
+    let md = metadata(bytes)?;
     if md.get("format").map(String::as_str) != Some(FORMAT) {
         bail!("not an acssil checkpoint: {}", foreign_format(FORMAT, md.get("format").map(String::as_str)));
     }
