@@ -19,6 +19,8 @@ use crate::train::Window;
 use serde::{Deserialize, Serialize};
 
 pub const FORMAT: &str = "acssil-checkpoint";
+/// A run folder's checkpoint file, as train, sweep and idm-check look for it.
+pub const FILE: &str = "checkpoint.safetensors";
 
 #[derive(Serialize, Deserialize)]
 struct State {

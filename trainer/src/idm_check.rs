@@ -43,9 +43,9 @@ pub fn run(args: IdmCheckArgs) -> anyhow::Result<()> {
 }
 
 fn check(args: &IdmCheckArgs) -> anyhow::Result<(acssil_core::env::Task, u64, IdmReport)> {
-    let path = args.run.join("checkpoint.safetensors");
+    let path = args.run.join(checkpoint::FILE);
     if !path.exists() {
-        bail!("{} has no checkpoint.safetensors; is it a run folder?", args.run.display());
+        bail!("{} has no {}; is it a run folder?", args.run.display(), checkpoint::FILE);
     }
     // The run's own demos are only needed to rebuild its learner; the model is what is checked.
     let run: serde_json::Value = serde_json::from_str(

@@ -288,7 +288,7 @@ pub fn run_state(cell: &Cell) -> anyhow::Result<RunState> {
     if dir.join("policy.safetensors").exists() {
         return Ok(RunState::Finished);
     }
-    if dir.join("checkpoint.safetensors").exists() {
+    if dir.join(crate::checkpoint::FILE).exists() {
         return Ok(RunState::Interrupted { step: last_step(dir).unwrap_or(0) });
     }
     Ok(RunState::Unstarted { leftovers: RUN_FILES.iter().any(|f| dir.join(f).exists()) })
@@ -391,7 +391,7 @@ fn print_status(grid_path: &Path, grid: &Grid) -> anyhow::Result<()> {
             RunState::Interrupted { step } if running => (1, format!("running       {step}/{steps}")),
             // metrics.csv runs ahead of the last checkpoint, where the run goes on from.
             RunState::Interrupted { step } => {
-                match crate::checkpoint::saved_step(&cell.dir.join("checkpoint.safetensors")) {
+                match crate::checkpoint::saved_step(&cell.dir.join(crate::checkpoint::FILE)) {
                     Ok(saved) => (1, format!("interrupted   {step}/{steps} (resumes from step {saved})")),
                     Err(e) => (1, format!("interrupted   {step}/{steps} (its checkpoint is unreadable: {e:#})")),
                 }

@@ -325,7 +325,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             let dir = args.out.clone().unwrap_or_else(|| {
                 PathBuf::from(format!("runs/{}/{}/s{}", cfg.task.name(), cfg.method.name(), cfg.seed))
             });
-            if dir.join("checkpoint.safetensors").exists() || dir.join("metrics.csv").exists() {
+            if dir.join(checkpoint::FILE).exists() || dir.join("metrics.csv").exists() {
                 bail!("{} already holds a run; continue it with --resume {0}, or pick another --out", dir.display());
             }
             let (stored, demos) = run_demos(&cfg, args.demos.as_deref())?;
@@ -435,7 +435,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                     log.flush()?;
                 }
                 let progress = checkpoint::Progress { metrics_rows: rows, window: window.clone() };
-                checkpoint::save(&dir.join("checkpoint.safetensors"), &trainer, &progress)?;
+                checkpoint::save(&dir.join(checkpoint::FILE), &trainer, &progress)?;
                 last_checkpoint = Some(step);
             }
         }
@@ -524,11 +524,12 @@ fn resume_folder(dir: &Path) -> anyhow::Result<Resumed> {
     let text = std::fs::read_to_string(&config_path).with_context(|| format!("{d} has no readable config.toml"))?;
     let folder_cfg: Config = toml::from_str(&text)
         .with_context(|| format!("{} is not a run config of this version", config_path.display()))?;
-    let ckpt = dir.join("checkpoint.safetensors");
+    let ckpt = dir.join(checkpoint::FILE);
     if !ckpt.exists() {
         let every = folder_cfg.train.checkpoint_every;
         bail!(
-            "{d} has no checkpoint.safetensors: the run stopped before its first checkpoint (every {every} steps), so there is nothing to resume; remove the folder and start the run again"
+            "{d} has no {file}: the run stopped before its first checkpoint (every {every} steps), so there is nothing to resume; remove the folder and start the run again",
+            file = checkpoint::FILE
         );
     }
     let demos_path = run["demos"].as_str().map(PathBuf::from);
