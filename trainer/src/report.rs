@@ -201,8 +201,8 @@ fn read_run(dir: &Path) -> anyhow::Result<(Config, PathBuf, Run)> {
         };
         curve.push((step as u64, success));
     }
-    let finished =
-        dir.join("policy.safetensors").is_file() && curve.last().is_some_and(|&(s, _)| s == config.train.steps);
+    let finished = dir.join(acssil_core::io::policy::FILE).is_file()
+        && curve.last().is_some_and(|&(s, _)| s == config.train.steps);
     let group = dir.parent().map_or_else(|| dir.to_path_buf(), Path::to_path_buf);
     Ok((config.clone(), group, Run { dir: dir.to_path_buf(), seed: config.seed, revision, scene, curve, finished }))
 }
@@ -531,7 +531,9 @@ fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, Stri
             .filter(|c| c.task == Task::PegTransfer && c.method == m && c.varies_only(key) && !c.finals().is_empty())
             .collect()
     };
-    // One series per value of `key` among AC-SSIL's PegTransfer cells that vary only it.
+    // One series per value of `key` among AC-SSIL's PegTransfer cells that vary only it. The
+    // default value's cell is AC-SSIL's Table I cell, so it keeps AC-SSIL's colour; the other
+    // values take the remaining colours in order.
     let sensitivity = |key: &str, value: &dyn Fn(&Config) -> usize, name: &dyn Fn(usize) -> String| -> Vec<Series> {
         let mut by_value: BTreeMap<usize, &Cell> = BTreeMap::new();
         for c in peg(Method::AcSsil, key) {
@@ -540,7 +542,15 @@ fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, Stri
                 *best = c;
             }
         }
-        by_value.into_iter().enumerate().filter_map(|(i, (v, c))| series(name(v), i, c)).collect()
+        let ac_ssil = colour(Method::AcSsil);
+        let mut others = (0..).filter(|&i| i != ac_ssil);
+        by_value
+            .into_iter()
+            .filter_map(|(v, c)| {
+                let chosen = if c.is_paper_protocol() { ac_ssil } else { others.next().unwrap_or(0) };
+                series(name(v), chosen, c)
+            })
+            .collect()
     };
     let k_series = sensitivity("ssil.k_neighbours", &|c| c.ssil.k_neighbours, &|k| format!("K = {k}"));
     let demo_series = sensitivity(

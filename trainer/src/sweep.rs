@@ -285,7 +285,7 @@ pub fn run_state(cell: &Cell) -> anyhow::Result<RunState> {
             );
         }
     }
-    if dir.join("policy.safetensors").exists() {
+    if dir.join(acssil_core::io::policy::FILE).exists() {
         return Ok(RunState::Finished);
     }
     if dir.join(crate::checkpoint::FILE).exists() {

@@ -441,7 +441,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         }
         bar.finish_and_clear();
         let policy = trainer.learner.policy(trainer.env_steps)?;
-        crate::write_atomically(&dir.join("policy.safetensors"), &acssil_core::io::policy::to_bytes(&policy)?)?;
+        crate::write_atomically(
+            &dir.join(acssil_core::io::policy::FILE),
+            &acssil_core::io::policy::to_bytes(&policy)?,
+        )?;
         Ok(())
     })();
     if let Err(e) = trained {

@@ -101,7 +101,18 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
         let svg = std::fs::read_to_string(a.join(fig)).unwrap();
         assert!(svg.starts_with("<svg") && md.contains(&format!("]({fig})")), "{fig}");
     }
-    assert!(std::fs::read_to_string(a.join("fig5.svg")).unwrap().contains("K = 10 (1)"), "the K panel names K = 10");
+    let fig5 = std::fs::read_to_string(a.join("fig5.svg")).unwrap();
+    assert!(fig5.contains("K = 10 (1)"), "the K panel names K = 10");
+    // One band per series, in panel order: (a) AC-SSIL; (b) K = 5 (AC-SSIL's Table I cell), then
+    // K = 10; (c) all demos (the same cell). That cell keeps AC-SSIL's colour in every panel;
+    // K = 10 takes the first colour left.
+    let bands: Vec<&str> = fig5
+        .lines()
+        .filter(|l| l.starts_with("<polygon opacity=\"0.15\""))
+        .filter_map(|l| l.split("fill=\"").nth(1).and_then(|f| f.split('"').next()))
+        .collect();
+    let (ac_ssil, first) = ("#2CA02C", "#1F77B4");
+    assert_eq!(bands, [ac_ssil, ac_ssil, first, ac_ssil], "series colours in fig5.svg");
 
     // The same runs give the same bytes.
     assert!(report(&[&runs], &b).status.success());

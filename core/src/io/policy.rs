@@ -7,6 +7,8 @@ use super::{check_header, open, read_f32, write_f32_tensors, HeaderProblem, Tens
 use crate::env::{Task, GOAL_DIM};
 use crate::learn::policy::{Dense, Policy, PolicyInfo};
 
+/// The name a run folder gives its final policy (assets/policies names them by task instead).
+pub const FILE: &str = "policy.safetensors";
 pub const FORMAT: &str = "acssil-policy";
 pub const FORMAT_VERSION: u32 = 1;
 pub const ACTIVATION: &str = "relu,tanh";
