@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Installs, idempotently, everything a fresh machine of this kind lacks to build, run and test
 # acssil: the wasm32 target, wasm-bindgen-cli at Cargo.lock's wasm-bindgen version, Debian's
-# chromium, chromium-driver, slurm-wlm and munge, numpy, safetensors, gymnasium and maturin,
-# rustfmt and clippy, and the npm packages.
+# chromium, chromium-driver, slurm-wlm and munge, numpy, safetensors, gymnasium, classic gym
+# 0.15.6 and maturin, rustfmt and clippy, and the npm packages.
 # Only crates.io, Debian, PyPI and npm are used.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -50,10 +50,11 @@ if ! command -v sbatch >/dev/null || ! command -v slurmctld >/dev/null || ! comm
 fi
 
 # The Python tests (tests/python) need numpy and safetensors; the Python package (python/) is
-# built by maturin and runs on gymnasium.
-if ! python3 -c "import numpy, safetensors, gymnasium, maturin" 2>/dev/null; then
-  log "installing numpy, safetensors, gymnasium and maturin from PyPI"
-  python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore numpy safetensors gymnasium maturin
+# built by maturin and runs on gymnasium; its SurRoL drop-in (acssil.surrol) on classic gym,
+# pinned to 0.15.6, the version SurRoL and the DEX code were written for (built from its sdist).
+if ! python3 -c "import numpy, safetensors, gymnasium, maturin; import gym; assert gym.__version__ == '0.15.6'" 2>/dev/null; then
+  log "installing numpy, safetensors, gymnasium, gym 0.15.6 and maturin from PyPI"
+  python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore numpy safetensors gymnasium "gym==0.15.6" maturin
 fi
 
 if [ -f package-lock.json ]; then

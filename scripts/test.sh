@@ -40,6 +40,7 @@ MATURIN_PEP517_ARGS="--profile dev" \
   run python-install python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore \
   --no-build-isolation ./python
 run python python3 tests/python/test_gym.py "${CARGO_TARGET_DIR:-target}/debug/acssil"
+run python-surrol python3 tests/python/test_surrol.py "${CARGO_TARGET_DIR:-target}/debug/acssil"
 # A bounded libFuzzer run of every loader's harness (scripts/fuzz.sh SECONDS for longer).
 run fuzz bash scripts/fuzz.sh 5
 # Debug info only bloats the wasm test module (and slows wasm-bindgen); both wasm steps use

@@ -1,14 +1,9 @@
 """The Python package (`pip install ./python`): Gymnasium's own checker, bit-for-bit episodes
 against `acssil eval --trace`, the vectorised reward, the vector env, and refusals with the
-command line's messages. Usage: test_gym.py ACSSIL_BINARY
-
-Prints a cargo-style `test result:` line, which scripts/test.sh counts."""
+command line's messages. Usage: test_gym.py ACSSIL_BINARY"""
 import json
 import os
-import subprocess
-import sys
 import tempfile
-import traceback
 import warnings
 
 import gymnasium as gym
@@ -16,21 +11,10 @@ import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 import acssil
+from harness import ROOT, cli, main, test
 
 # The observations are unbounded by nature; check_env's advice about infinite bounds is noise here.
 warnings.filterwarnings("ignore", message=".*(infinity|too low|too high).*")
-ACSSIL = sys.argv[1] if len(sys.argv) > 1 else "acssil"
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-TESTS = []
-
-
-def test(f):
-    TESTS.append(f)
-    return f
-
-
-def cli(*args):
-    return subprocess.run([ACSSIL, *args], capture_output=True, text=True)
 
 
 @test
@@ -175,22 +159,6 @@ def bad_input_raises_with_the_command_lines_message():
         assert "state-only" in str(e)
     shipped = acssil.load_demos(os.path.join(ROOT, "assets/demos/needle-pick.safetensors"), with_actions=True)
     assert shipped["action"].shape == (100, 50, 5) and shipped["achieved_goal"].shape == (100, 51, 3)
-
-
-def main():
-    passed = failed = 0
-    for t in TESTS:
-        try:
-            t()
-            print(f"test {t.__name__} ... ok")
-            passed += 1
-        except Exception:
-            traceback.print_exc()
-            print(f"test {t.__name__} ... FAILED")
-            failed += 1
-    status = "ok" if failed == 0 else "FAILED"
-    print(f"test result: {status}. {passed} passed; {failed} failed")
-    sys.exit(1 if failed else 0)
 
 
 if __name__ == "__main__":
