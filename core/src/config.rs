@@ -176,6 +176,45 @@ pub enum ActionDistance {
     Euclidean,
 }
 
+/// Where SSIL's neighbours come from: the two readings of eq. 7 (`ac-ssil.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SsilMemory {
+    /// Every demo state, exact K-NN, the plain mean of π' at the K neighbours.
+    Demos,
+    /// The DEX code's memory: each iteration's HER-relabelled demo minibatch (batch_size
+    /// states), softmin-weighted over the K nearest; the critic's keys are its next states.
+    Batch,
+}
+
+/// Where AC-SSIL's critic penalty sits relative to the discount.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PenaltyPlacement {
+    /// y = r + γ (Q'(s', a') - α d(a', a_SSIL(s'))): eq. 9 as printed.
+    Discounted,
+    /// y = r + γ Q'(s', a') - α d(a', a_SSIL(s')): the DEX code's placement of its own term.
+    Undiscounted,
+}
+
+impl SsilMemory {
+    pub fn name(self) -> &'static str {
+        match self {
+            SsilMemory::Demos => "demos",
+            SsilMemory::Batch => "batch",
+        }
+    }
+}
+
+impl PenaltyPlacement {
+    pub fn name(self) -> &'static str {
+        match self {
+            PenaltyPlacement::Discounted => "discounted",
+            PenaltyPlacement::Undiscounted => "undiscounted",
+        }
+    }
+}
+
 /// State-only imitation (paper eq. 7-9).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -191,6 +230,10 @@ pub struct SsilConfig {
     pub knn: KnnBackend,
     /// Critic targets with the SSIL term are clamped to [-critic_clip, 0].
     pub critic_clip: f32,
+    /// Neighbours among every demo state or among each iteration's demo minibatch.
+    pub memory: SsilMemory,
+    /// The critic penalty inside or outside the discount.
+    pub penalty: PenaltyPlacement,
 }
 
 impl Default for SsilConfig {
@@ -202,6 +245,8 @@ impl Default for SsilConfig {
             distance: ActionDistance::SquaredMean,
             knn: KnnBackend::KdTree,
             critic_clip: 500.0,
+            memory: SsilMemory::Demos,
+            penalty: PenaltyPlacement::Discounted,
         }
     }
 }
@@ -247,6 +292,11 @@ pub const RETIRED_DEMO_TRANSITIONS: &str = "replay.demo_transitions is gone: wri
 /// new run's config and a resumed run's switch).
 pub const KEEP_DEMOS_NEEDS_RECORDED: &str =
     "replay.keep_demos keeps the recorded demo episodes in the buffer; it needs replay.demos = \"recorded\"";
+
+/// Why `ssil.memory = "batch"` refuses `ssil.match = "obs"`.
+pub const BATCH_NEEDS_OBS_GOAL: &str =
+    "ssil.memory = \"batch\" keys each demo minibatch on [o, g], as the DEX code does; \
+     ssil.match = \"obs\" needs ssil.memory = \"demos\"";
 
 /// Refuses the retired key with what to write instead, rather than serde's "unknown field".
 fn retired_demo_transitions<'de, D: serde::Deserializer<'de>>(_: D) -> Result<(), D::Error> {
@@ -519,6 +569,9 @@ impl Config {
         }
         if self.replay.keep_demos && self.replay.demos != DemoReplay::Recorded {
             return Err(KEEP_DEMOS_NEEDS_RECORDED.into());
+        }
+        if self.ssil.memory == SsilMemory::Batch && self.ssil.match_space == MatchSpace::Obs {
+            return Err(BATCH_NEEDS_OBS_GOAL.into());
         }
         let t = &self.train;
         let log_steps = t.log_every_episodes.saturating_mul(crate::env::MAX_STEPS as u64);

@@ -4,11 +4,15 @@
 mod common;
 use common::*;
 
-use acssil_core::config::{ActionDistance, Method};
+use acssil_core::config::{ActionDistance, Config, MatchSpace, Method, PenaltyPlacement, SsilMemory};
 use acssil_core::demos::{collect, LearnerDemos};
 use acssil_core::env::{Task, MAX_STEPS};
 use acssil_core::learn::ddpg::Ddpg;
-use acssil_core::learn::losses::{action_distance, actor_loss, critic_target};
+use acssil_core::learn::knn::{KnnBackend, Matcher};
+use acssil_core::learn::labels::SsilLabels;
+use acssil_core::learn::losses::{
+    action_distance, actor_loss, critic_target, critic_target_penalised, softmin_propagate,
+};
 use acssil_core::learn::replay::Replay;
 use acssil_core::seed::Rng32;
 use candle_core::{Device, Tensor};
@@ -88,6 +92,113 @@ fn pseudo_labels_are_the_mean_target_action_at_the_nearest_demo_states() {
             assert!((a - b).abs() < 1e-5, "row {i}: {:?} vs {mean:?}", labels[i]);
         }
     }
+}
+
+/// The two readings of eq. 7 on a 4-state demo batch with K = 2 (`ssil.memory`).
+#[test]
+fn the_two_readings_of_eq_7_worked_numbers() {
+    // Keys (0, 0), (1, 0), (0, 2), (3, 3); the target actor's actions there (1, 0), (0, 1),
+    // (-1, 0), (0, -1); the query (0.4, 0).
+    let keys = [0.0, 0.0, 1.0, 0.0, 0.0, 2.0, 3.0, 3.0];
+    let values = [1.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0, -1.0];
+    let query = [0.4, 0.0];
+    // Which neighbours: (0, 0) at 0.4 and (1, 0) at 0.6 (the others at 2.04 and 4.31), by
+    // every search the demos memory may use.
+    for backend in [KnnBackend::KdTree, KnnBackend::BruteForce, KnnBackend::Gemm] {
+        let nn = Matcher::new(keys.to_vec(), 2, backend).nearest_batch(&query, 2);
+        assert_eq!(nn[0].iter().map(|p| p.1).collect::<Vec<_>>(), [0, 1], "{backend:?}");
+    }
+    // demos: the plain mean, (0.5, 0.5). batch: softmin of the distances 0.4, 0.6, weights
+    // e^-0.4 / (e^-0.4 + e^-0.6) = 0.549834 and 0.450166, so the label is (0.549834, 0.450166).
+    let batch = softmin_propagate(&query, &keys, &values, 2, 2, 2);
+    assert!(close(batch[0], 0.549_834) && close(batch[1], 0.450_166), "{batch:?}");
+    // The penalty's placement, r = -1, Q' = -10, d(a', a_SSIL(s')) = 0.5, α = 5, γ = 0.99:
+    // discounted -1 + 0.99 (-10 - 2.5) = -13.375; undiscounted -1 + 0.99 (-10) - 2.5 = -13.4.
+    let (r, q2) = (t2(&[&[-1.0]]), t2(&[&[-10.0]]));
+    let (a2, label) = (t2(&[&[1.0, 0.0]]), t2(&[&[0.0, 0.0]]));
+    let inside = critic_target(&r, &q2, Some((&a2, &label)), 0.99, 5.0, 500.0, ActionDistance::SquaredMean).unwrap();
+    let penalty = (action_distance(&a2, &label, ActionDistance::SquaredMean).unwrap() * 5.0).unwrap();
+    let outside = critic_target_penalised(&r, &q2, &penalty, 0.99, 500.0).unwrap();
+    assert!(close(col(&inside)[0], -13.375) && close(col(&outside)[0], -13.4), "{inside} {outside}");
+}
+
+/// `ssil.memory = "batch"`: each label is the softmin over the K nearest of the iteration's
+/// demo minibatch (next states for the critic's), of the target actor's actions there.
+#[test]
+fn batch_memory_labels_are_the_softmin_over_the_demo_minibatch_by_hand() {
+    let task = Task::NeedlePick;
+    let demos = collect(task, 4, 2, false, &mut |_, _| {}).unwrap().into_state_only();
+    let mut cfg = small_config(task, Method::AcSsil);
+    cfg.ssil.memory = SsilMemory::Batch;
+    let learner = Ddpg::new(&cfg, LearnerDemos::States(demos.clone())).unwrap();
+    assert!(learner.matcher().is_none(), "the batch memory keeps no index over every demo state");
+    let labels = SsilLabels::new(demos.clone(), &cfg.ssil, &learner.obs_norm, &learner.goal_norm);
+    let demo = labels.demo_batch(16, 0.8, &mut Rng32::from_seed(5)).unwrap();
+    assert_eq!(demo.obs.len(), 16 * 19);
+    let demo_state = |row: &[f32]| (0..4).any(|e| (0..=MAX_STEPS).any(|t| demos.observation(e, t) == row));
+    assert!(demo.obs.chunks_exact(19).chain(demo.obs_next.chunks_exact(19)).all(demo_state));
+    let mut rng = Rng32::from_seed(6);
+    let (s, s2): (Vec<f32>, Vec<f32>) =
+        ((0..3 * 22).map(|_| rng.normal()).collect(), (0..3 * 22).map(|_| rng.normal()).collect());
+    let inputs = |o: &[f32], g: &[f32]| learner.inputs(o, g);
+    let (l, l2) = labels.batch_labels(&learner.actor_target, &demo, &inputs, (&s, &s2), &Device::Cpu).unwrap();
+    let (keys, keys_next) = (learner.inputs(&demo.obs, &demo.goal), learner.inputs(&demo.obs_next, &demo.goal));
+    for (queries, keys, got) in [(&s, &keys, l), (&s2, &keys_next, l2)] {
+        let got = got.to_vec2::<f32>().unwrap();
+        for (i, q) in queries.chunks_exact(22).enumerate() {
+            let mut d: Vec<(f32, &[f32])> = keys
+                .chunks_exact(22)
+                .map(|k| (k.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>().sqrt(), k))
+                .collect();
+            d.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let z: f32 = d[..5].iter().map(|p| (-p.0).exp()).sum();
+            let mut want = [0.0f32; 5];
+            for (dist, key) in &d[..5] {
+                let x = Tensor::from_slice(key, (1, 22), &Device::Cpu).unwrap();
+                let a = learner.actor_target.forward(&x).unwrap().tanh().unwrap().to_vec2::<f32>().unwrap();
+                for (w, v) in want.iter_mut().zip(&a[0]) {
+                    *w += (-dist).exp() / z * v;
+                }
+            }
+            for (a, b) in got[i].iter().zip(&want) {
+                assert!((a - b).abs() < 1e-5, "row {i}: {:?} vs {want:?}", got[i]);
+            }
+        }
+    }
+}
+
+/// Both settings reach the updates (AC-SSIL's critic reads the penalty, Actor-SSIL's does
+/// not), and a config names them; `batch` refuses obs-only keys.
+#[test]
+fn the_readings_are_settings_that_change_the_updates() {
+    let train = |method: Method, memory: SsilMemory, penalty: PenaltyPlacement| {
+        let demos = collect(Task::NeedlePick, 2, 2, false, &mut |_, _| {}).unwrap().into_state_only();
+        let mut cfg = small_config(Task::NeedlePick, method);
+        (cfg.ssil.memory, cfg.ssil.penalty) = (memory, penalty);
+        cfg.train.seed_episodes = 2;
+        cfg.train.updates_per_episode = 3;
+        let mut t = acssil_core::learn::trainer::Trainer::new(&cfg, LearnerDemos::States(demos)).unwrap();
+        for _ in 0..4 {
+            t.train_episode(&|| 0.0).unwrap();
+        }
+        t.learner.actor_vecs().unwrap()
+    };
+    use PenaltyPlacement::{Discounted, Undiscounted};
+    let today = train(Method::AcSsil, SsilMemory::Demos, Discounted);
+    assert_eq!(today, train(Method::AcSsil, SsilMemory::Demos, Discounted), "the same seed, the same run");
+    assert_ne!(today, train(Method::AcSsil, SsilMemory::Demos, Undiscounted));
+    assert_ne!(today, train(Method::AcSsil, SsilMemory::Batch, Discounted));
+    let actor_only = train(Method::ActorSsil, SsilMemory::Batch, Discounted);
+    assert_eq!(actor_only, train(Method::ActorSsil, SsilMemory::Batch, Undiscounted), "no critic term, no placement");
+    assert_ne!(actor_only, train(Method::ActorSsil, SsilMemory::Demos, Discounted));
+
+    let cfg: Config = serde_json::from_str(r#"{"ssil": {"memory": "batch", "penalty": "undiscounted"}}"#).unwrap();
+    assert_eq!((cfg.ssil.memory, cfg.ssil.penalty), (SsilMemory::Batch, Undiscounted));
+    assert_eq!(Config::default().ssil.memory, SsilMemory::Demos, "today's reading stays the default");
+    assert!(serde_json::from_str::<Config>(r#"{"ssil": {"memory": "minibatch"}}"#).is_err());
+    let mut cfg = Config::default();
+    (cfg.ssil.memory, cfg.ssil.match_space) = (SsilMemory::Batch, MatchSpace::Obs);
+    assert!(cfg.check().unwrap_err().contains("needs ssil.memory = \"demos\""));
 }
 
 #[test]

@@ -343,6 +343,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 "demos": args.demos.as_ref().map(|p| p.display().to_string()),
                 "replay_demos": cfg.replay.demos.name(),
                 "replay_keep_demos": cfg.replay.keep_demos,
+                "ssil_memory": cfg.ssil.memory.name(),
+                "ssil_penalty": cfg.ssil.penalty.name(),
             });
             crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
             crate::write_atomically(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
@@ -356,8 +358,16 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let (mut rows, mut window) = (progress.metrics_rows, progress.window);
     let mut last_checkpoint = args.resume.as_ref().map(|_| trainer.env_steps);
     let cfg = trainer.cfg().clone();
+    // Which reading of eq. 7 an SSIL run trains (`ssil.memory`, `ssil.penalty`).
+    let reading = match cfg.method {
+        Method::ActorSsil => format!(", ssil.memory = {}", cfg.ssil.memory.name()),
+        Method::AcSsil => {
+            format!(", ssil.memory = {}, ssil.penalty = {}", cfg.ssil.memory.name(), cfg.ssil.penalty.name())
+        }
+        _ => String::new(),
+    };
     eprintln!(
-        "acssil train: {} {} seed {}, replay.demos = {}{}, {} steps, run folder {}",
+        "acssil train: {} {} seed {}, replay.demos = {}{}{reading}, {} steps, run folder {}",
         cfg.task,
         cfg.method,
         cfg.seed,

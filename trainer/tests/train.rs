@@ -63,6 +63,11 @@ fn same_seed_same_metrics_and_exact_resume() {
     assert!(std::fs::read_to_string(a.join("config.toml")).unwrap().contains("demos = \"recorded\""));
     let first = String::from_utf8_lossy(&o.stderr).lines().next().unwrap_or_default().to_string();
     assert!(first.contains("replay.demos = recorded"), "{first}");
+    // So is the reading of eq. 7 an SSIL run trains.
+    assert_eq!((&run["ssil_memory"], &run["ssil_penalty"]), (&"demos".into(), &"discounted".into()));
+    assert!(first.contains("ssil.memory = demos, ssil.penalty = discounted"), "{first}");
+    let toml = std::fs::read_to_string(a.join("config.toml")).unwrap();
+    assert!(toml.contains("memory = \"demos\"") && toml.contains("penalty = \"discounted\""), "{toml}");
 
     // Stopped at a checkpoint (400 steps), then resumed to 600: the same run.
     let c = fresh_dir("c");
@@ -200,6 +205,11 @@ fn bad_input_is_refused_with_exit_2() {
     expect_2(&["train", "--set", "nope.x=1", "--out", d.to_str().unwrap()], "unknown config section 'nope'");
     expect_2(&["train", "--set", "ddpg.gamma=fast", "--out", d.to_str().unwrap()], "ddpg.gamma=fast");
     expect_2(&["train", "--set", "replay.demos=\"all\"", "--out", d.to_str().unwrap()], "replay.demos");
+    expect_2(&["train", "--set", "ssil.memory=\"minibatch\"", "--out", d.to_str().unwrap()], "ssil.memory");
+    expect_2(
+        &["train", "--set", "ssil.memory=\"batch\"", "--set", "ssil.match=\"obs\"", "--out", d.to_str().unwrap()],
+        "ssil.match = \"obs\" needs ssil.memory = \"demos\"",
+    );
     // The retired boolean says what to write instead, from --set and from a config file.
     expect_2(
         &["train", "--set", "replay.demo_transitions=true", "--out", d.to_str().unwrap()],

@@ -6,7 +6,7 @@
 
 use candle_core::{Device, Tensor, Var};
 
-use crate::config::{ActionDistance, Config, Guidance, Method};
+use crate::config::{ActionDistance, Config, Guidance, Method, PenaltyPlacement, SsilMemory};
 use crate::demos::LearnerDemos;
 use crate::env::{Task, GOAL_DIM};
 use crate::learn::error::{finite, LearnError, Result};
@@ -223,7 +223,7 @@ impl Ddpg {
     /// The matcher over demo states (SSIL) or demo transitions (AC-STD); None otherwise.
     pub fn matcher(&self) -> Option<&Matcher> {
         match &self.imitation {
-            Imitation::Ssil { labels, .. } => Some(labels.matcher()),
+            Imitation::Ssil { labels, .. } => labels.matcher(),
             Imitation::Std { distances } => Some(distances.matcher()),
             _ => None,
         }
@@ -370,24 +370,43 @@ impl Ddpg {
         // Critic, eq. 9: y = clamp(r + γ (Q'(s', a') - α d(a', a_SSIL(s'))), -clip, 0), a' = π'(s').
         let (a2, q2) = self.target_next(&b.s2)?;
         // Both label sets at once: the target actor is fixed until the Polyak step below.
-        let wanted: Vec<&[f32]> = [(ssil_critic, &b.s2_rows), (ssil_actor, &b.s_rows)]
-            .into_iter()
-            .filter_map(|(used, rows)| used.then_some(rows.as_slice()))
-            .collect();
-        let (mut label_sets, knn_seconds) =
-            if wanted.is_empty() { (vec![], 0.0) } else { self.pseudo_labels(&wanted, now)? };
-        let labels = if ssil_actor { label_sets.pop() } else { None };
-        let labels2 = if ssil_critic { label_sets.pop() } else { None };
+        let (labels, labels2, knn_seconds) = match (&self.imitation, cfg.ssil.memory) {
+            (Imitation::Ssil { labels, .. }, SsilMemory::Batch) => {
+                let t0 = now();
+                let demo = labels
+                    .demo_batch(cfg.ddpg.batch_size, cfg.replay.her_future_p, rng)
+                    .ok_or_else(|| LearnError::Config("the batch memory holds no demo states".into()))?;
+                let inputs = |o: &[f32], g: &[f32]| self.inputs(o, g);
+                let (l, l2) =
+                    labels.batch_labels(&self.actor_target, &demo, &inputs, (&b.s_rows, &b.s2_rows), &self.device)?;
+                (ssil_actor.then_some(l), ssil_critic.then_some(l2), now() - t0)
+            }
+            _ => {
+                let wanted: Vec<&[f32]> = [(ssil_critic, &b.s2_rows), (ssil_actor, &b.s_rows)]
+                    .into_iter()
+                    .filter_map(|(used, rows)| used.then_some(rows.as_slice()))
+                    .collect();
+                let (mut sets, knn) = if wanted.is_empty() { (vec![], 0.0) } else { self.pseudo_labels(&wanted, now)? };
+                let labels = if ssil_actor { sets.pop() } else { None };
+                (labels, if ssil_critic { sets.pop() } else { None }, knn)
+            }
+        };
         let clip = if ssil_critic { cfg.ssil.critic_clip } else { cfg.ddpg.clip_return };
-        let y = critic_target(
-            &b.r,
-            &q2,
-            labels2.as_ref().map(|l| (&a2, l)),
-            cfg.ddpg.gamma,
-            alpha,
-            clip,
-            cfg.ssil.distance,
-        )?;
+        let y = match (&labels2, cfg.ssil.penalty) {
+            (Some(l2), PenaltyPlacement::Undiscounted) => {
+                let penalty = (action_distance(&a2, l2, cfg.ssil.distance)? * alpha)?;
+                critic_target_penalised(&b.r, &q2, &penalty, cfg.ddpg.gamma, clip)?
+            }
+            _ => critic_target(
+                &b.r,
+                &q2,
+                labels2.as_ref().map(|l| (&a2, l)),
+                cfg.ddpg.gamma,
+                alpha,
+                clip,
+                cfg.ssil.distance,
+            )?,
+        };
         let critic_loss = self.critic_step(&b.s, &b.a, &y, env_step)?;
 
         // Actor, eq. 8: -mean Q(s, π(s)) + α mean d(π(s), a_SSIL(s)) + λ mean π(s)².

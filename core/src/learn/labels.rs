@@ -4,36 +4,99 @@
 
 use candle_core::{Device, Tensor};
 
-use crate::config::{MatchSpace, SsilConfig};
+use crate::config::{MatchSpace, SsilConfig, SsilMemory};
 use crate::demos::StateDemos;
 use crate::env::GOAL_DIM;
 use crate::learn::error::{LearnError, Result};
 use crate::learn::knn::{demo_keys, Matcher};
+use crate::learn::losses::softmin_propagate;
 use crate::learn::mlp::Mlp;
 use crate::learn::norm::Normalizer;
+use crate::learn::replay::{Batch, Replay};
+use crate::seed::Rng32;
 
-/// SSIL's pseudo labels: the demo states keyed in the learner's normalised space, and the
-/// k-NN search over them.
+/// Normalises (o, g) rows into the network's input rows.
+pub type Inputs<'a> = dyn Fn(&[f32], &[f32]) -> Vec<f32> + 'a;
+
+/// SSIL's pseudo labels from the demo states, in one of the two readings of eq. 7
+/// (`ssil.memory`).
 pub struct SsilLabels {
     demos: StateDemos,
-    matcher: Matcher,
+    memory: Memory,
     cfg: SsilConfig,
 }
 
+enum Memory {
+    /// Every demo state keyed in the learner's normalised space, and the k-NN search over them.
+    Demos(Matcher),
+    /// The demo states as a buffer that each iteration draws a HER-relabelled minibatch from
+    /// (its action slots hold zeros, never read).
+    Batch(Replay),
+}
+
 impl SsilLabels {
-    /// Keys `demos` with the current normaliser statistics.
+    /// Keys `demos` with the current normaliser statistics (`demos` memory).
     pub fn new(demos: StateDemos, cfg: &SsilConfig, obs_norm: &Normalizer, goal_norm: &Normalizer) -> SsilLabels {
-        let matcher = keyed_matcher(&demos, cfg, obs_norm, goal_norm);
-        SsilLabels { demos, matcher, cfg: cfg.clone() }
+        let memory = match cfg.memory {
+            SsilMemory::Demos => Memory::Demos(keyed_matcher(&demos, cfg, obs_norm, goal_norm)),
+            SsilMemory::Batch => Memory::Batch(Replay::from_demo_states(&demos)),
+        };
+        SsilLabels { demos, memory, cfg: cfg.clone() }
     }
 
-    /// Re-keys the demo states in the current normalised space (the search index rebuilt).
+    /// Re-keys the demo states in the current normalised space (the search index rebuilt);
+    /// the batch memory keys each minibatch as it is drawn.
     pub fn rekey(&mut self, obs_norm: &Normalizer, goal_norm: &Normalizer) {
-        self.matcher = keyed_matcher(&self.demos, &self.cfg, obs_norm, goal_norm);
+        if let Memory::Demos(matcher) = &mut self.memory {
+            *matcher = keyed_matcher(&self.demos, &self.cfg, obs_norm, goal_norm);
+        }
     }
 
-    pub fn matcher(&self) -> &Matcher {
-        &self.matcher
+    /// The search over every demo state (`demos` memory); None for the batch memory.
+    pub fn matcher(&self) -> Option<&Matcher> {
+        match &self.memory {
+            Memory::Demos(matcher) => Some(matcher),
+            Memory::Batch(_) => None,
+        }
+    }
+
+    /// The batch reading's minibatch of demo states, HER-relabelled as the replay's is.
+    pub fn demo_batch(&self, n: usize, future_p: f32, rng: &mut Rng32) -> Option<Batch> {
+        match &self.memory {
+            Memory::Batch(replay) => Some(replay.sample(n, future_p, rng)),
+            Memory::Demos(_) => None,
+        }
+    }
+
+    /// The batch reading of eq. 7 (the DEX code's k-NN with the target actor's values):
+    /// a_SSIL(s) = Σ_j softmin(d)_j π'(s_E,j) over the K keys s_E of `demo` nearest to s, and
+    /// a_SSIL(s') the same over its next states s'_E, for normalised query rows `s_rows` and
+    /// `s2_rows`. `inputs` normalises (o, g) rows into the network's input space.
+    pub fn batch_labels(
+        &self,
+        target_actor: &Mlp,
+        demo: &Batch,
+        inputs: &Inputs,
+        (s_rows, s2_rows): (&[f32], &[f32]),
+        device: &Device,
+    ) -> Result<(Tensor, Tensor)> {
+        let task = self.demos.task;
+        let (d, a) = (task.obs_dim() + GOAL_DIM, task.act_dim());
+        let mut keys = inputs(&demo.obs, &demo.goal);
+        let n = keys.len() / d;
+        if n == 0 {
+            return Err(LearnError::Config("SSIL needs at least one demo state to match".into()));
+        }
+        keys.extend(inputs(&demo.obs_next, &demo.goal));
+        // One target-actor forward for the states and the next states.
+        let values = target_actor.forward_frozen(&Tensor::from_vec(keys.clone(), (2 * n, d), device)?)?.tanh()?;
+        let values = values.flatten_all()?.to_vec1::<f32>()?;
+        let k = self.cfg.k_neighbours;
+        let label = |rows: &[f32], half: usize| {
+            let (keys, values) = (&keys[half * n * d..(half + 1) * n * d], &values[half * n * a..(half + 1) * n * a]);
+            Tensor::from_vec(softmin_propagate(rows, keys, values, d, a, k), (rows.len() / d, a), device)
+        };
+        Ok((label(s_rows, 0)?, label(s2_rows, 1)?))
     }
 
     /// Eq. 7: a_SSIL(s) = (1/K) Σ_{s_E ∈ kNN(s)} π'(s_E), with the target actor and no
@@ -47,7 +110,9 @@ impl SsilLabels {
         now: &dyn Fn() -> f64,
         device: &Device,
     ) -> Result<(Vec<Tensor>, f64)> {
-        let matcher = &self.matcher;
+        let Memory::Demos(matcher) = &self.memory else {
+            return Err(LearnError::Config("ssil.memory = \"batch\" labels come from batch_labels".into()));
+        };
         let task = self.demos.task;
         let d = task.obs_dim() + GOAL_DIM;
         let o = task.obs_dim();
