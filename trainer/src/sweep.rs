@@ -33,7 +33,8 @@ pub struct SweepArgs {
     #[arg(long, conflicts_with_all = ["index", "slurm"])]
     status: bool,
     /// Run (or resume, or skip if finished) the grid's run number INDEX only: what each Slurm
-    /// array task does. Numbers follow `--status`'s order, from 0.
+    /// array task does. Numbers are the runs' places in the grid file, from 0, as `--status`
+    /// prints them.
     #[arg(long, conflicts_with = "slurm")]
     index: Option<usize>,
     /// Submit the unfinished runs to Slurm as one job array (`sbatch`, which honours SLURM_CONF).
@@ -48,6 +49,17 @@ pub struct SweepArgs {
     /// With --slurm: print the sbatch script instead of submitting it.
     #[arg(long, requires = "slurm")]
     dry_run: bool,
+    /// The order a local sweep starts runs in, and `--status` lists them: `grid` (the file's),
+    /// or `cheapest` (the fewest estimated core-seconds left first, so that a session with
+    /// little time finishes the most runs). Run numbers stay the grid's either way.
+    #[arg(long, value_enum, default_value_t = Order::Grid, conflicts_with_all = ["index", "slurm"])]
+    order: Order,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Order {
+    Grid,
+    Cheapest,
 }
 
 /// A grid file as written.
@@ -300,10 +312,84 @@ fn last_step(dir: &Path) -> Option<u64> {
     text.lines().rev().find_map(|l| l.split(',').next()?.parse().ok())
 }
 
+/// Core-seconds per env step that a run folder's metrics.csv records: each train row's
+/// rollouts (its steps at perf/env_steps_per_s) and updates (its episodes past the seed
+/// phase times `updates_per_episode`, at perf/update_steps_per_s). Evaluations are not timed
+/// there, so this is a floor; it ranks runs, which is all `--order cheapest` needs.
+fn seconds_per_step(dir: &Path, config: &Config) -> Option<f64> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).ok()?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next()?.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name);
+    let (step, episode, kind) = (col("step")?, col("episode")?, col("kind")?);
+    let (env_rate, update_rate) = (col("perf/env_steps_per_s")?, col("perf/update_steps_per_s")?);
+    let (mut prev_step, mut prev_episode) = (0u64, 0u64);
+    let (mut seconds, mut steps) = (0.0, 0u64);
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.get(kind) != Some(&"train") {
+            continue;
+        }
+        let int = |c: usize| f.get(c).and_then(|v| v.parse::<u64>().ok());
+        let real = |c: usize| f.get(c).and_then(|v| v.parse::<f64>().ok()).filter(|v| v.is_finite() && *v > 0.0);
+        let (Some(s), Some(e)) = (int(step), int(episode)) else { continue };
+        if s <= prev_step || e < prev_episode {
+            continue;
+        }
+        let updated_episodes = e.saturating_sub(prev_episode.max(config.train.seed_episodes));
+        let updates = updated_episodes * config.train.updates_per_episode as u64;
+        seconds += real(env_rate).map_or(0.0, |r| (s - prev_step) as f64 / r);
+        if updates > 0 {
+            seconds += real(update_rate).map_or(0.0, |r| updates as f64 / r);
+        }
+        steps += s - prev_step;
+        (prev_step, prev_episode) = (s, e);
+    }
+    (steps > 0 && seconds > 0.0).then(|| seconds / steps as f64)
+}
+
+/// Each run's estimated core-seconds left: its steps to go at the rate its grid's own runs
+/// of the same task and method record (else of the same method, else of any run; with no
+/// run measured yet, one second a step, so that the order is by steps left).
+fn seconds_left(grid: &Grid, states: &[RunState]) -> Vec<f64> {
+    let rates: Vec<Option<f64>> = grid.cells.iter().map(|c| seconds_per_step(&c.dir, &c.config)).collect();
+    let mean_rate = |keep: &dyn Fn(&Cell) -> bool| {
+        let v: Vec<f64> = grid.cells.iter().zip(&rates).filter(|(c, _)| keep(c)).filter_map(|(_, r)| *r).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    grid.cells
+        .iter()
+        .zip(states)
+        .map(|(cell, state)| {
+            let steps = cell.config.train.steps;
+            let left = match *state {
+                RunState::Finished => 0,
+                RunState::Interrupted { step } => steps.saturating_sub(step),
+                RunState::Unstarted { .. } => steps,
+            };
+            let rate = mean_rate(&|c| c.task == cell.task && c.method == cell.method)
+                .or_else(|| mean_rate(&|c| c.method == cell.method))
+                .or_else(|| mean_rate(&|_| true))
+                .unwrap_or(1.0);
+            left as f64 * rate
+        })
+        .collect()
+}
+
+/// The run numbers in `order`: the grid's, or the cheapest left first (ties in grid order).
+fn ordered(grid: &Grid, states: &[RunState], order: Order) -> Vec<usize> {
+    let mut indices: Vec<usize> = (0..grid.cells.len()).collect();
+    if order == Order::Cheapest {
+        let cost = seconds_left(grid, states);
+        indices.sort_by(|&a, &b| cost[a].total_cmp(&cost[b]).then(a.cmp(&b)));
+    }
+    indices
+}
+
 pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     let grid = Grid::load(&args.grid, args.out.as_deref())?;
     if args.status {
-        return print_status(&args.grid, &grid);
+        return print_status(&args.grid, &grid, args.order);
     }
     if let Some(i) = args.index {
         let cell = grid
@@ -360,7 +446,16 @@ fn run_cell(cell: &Cell) -> anyhow::Result<()> {
             eprintln!("{}: finished, skipped", cell.dir.display());
             Ok(())
         }
-        RunState::Interrupted { .. } => train::run(TrainArgs::resume(cell.dir.clone())),
+        RunState::Interrupted { step } => {
+            let checkpoint = cell.dir.join(crate::checkpoint::FILE);
+            let saved = crate::checkpoint::saved_step(&checkpoint)
+                .with_context(|| format!("{} cannot resume", cell.dir.display()))?;
+            eprintln!(
+                "{}: interrupted at step {step}, resumed from its checkpoint at step {saved}",
+                cell.dir.display()
+            );
+            train::run(TrainArgs::resume(cell.dir.clone()))
+        }
         RunState::Unstarted { leftovers } => {
             if leftovers {
                 eprintln!("{}: a start without a checkpoint, started over", cell.dir.display());
@@ -376,13 +471,16 @@ fn run_cell(cell: &Cell) -> anyhow::Result<()> {
     }
 }
 
-fn print_status(grid_path: &Path, grid: &Grid) -> anyhow::Result<()> {
+fn print_status(grid_path: &Path, grid: &Grid, order: Order) -> anyhow::Result<()> {
     let mut counts = [0usize; 3];
     let mut lines = Vec::new();
     let width = grid.cells.iter().map(|c| c.name().len()).max().unwrap_or(0);
-    for (i, cell) in grid.cells.iter().enumerate() {
+    let states: Vec<RunState> = grid.cells.iter().map(run_state).collect::<anyhow::Result<_>>()?;
+    let cost = (order == Order::Cheapest).then(|| seconds_left(grid, &states));
+    for i in ordered(grid, &states, order) {
+        let cell = &grid.cells[i];
         let steps = cell.config.train.steps;
-        let state = run_state(cell)?;
+        let state = states[i];
         // A held lock means a process is training it now; --status takes the lock for a moment
         // only where the folder has a lock file already.
         let running = state != RunState::Finished && cell.beside("lock").exists() && lock_cell(cell)?.is_none();
@@ -400,7 +498,11 @@ fn print_status(grid_path: &Path, grid: &Grid) -> anyhow::Result<()> {
             RunState::Unstarted { .. } => (2, format!("not started   0/{steps}")),
         };
         counts[k] += 1;
-        lines.push(format!("{i:>4}  {:<width$}  {what}", cell.name()));
+        let estimate = match &cost {
+            Some(cost) if state != RunState::Finished => format!("  (about {:.0} core-min left)", cost[i] / 60.0),
+            _ => String::new(),
+        };
+        lines.push(format!("{i:>4}  {:<width$}  {what}{estimate}", cell.name()));
     }
     println!(
         "grid {}: {} runs under {}: {} finished, {} running or interrupted, {} not started",
@@ -472,7 +574,7 @@ fn run_local(args: &SweepArgs, grid: &Grid) -> anyhow::Result<()> {
     // Every folder is checked before anything starts: a clash is refused, not half-run.
     let states: Vec<RunState> = grid.cells.iter().map(run_state).collect::<anyhow::Result<_>>()?;
     let mut queue: std::collections::VecDeque<usize> =
-        (0..grid.cells.len()).filter(|&i| states[i] != RunState::Finished).collect();
+        ordered(grid, &states, args.order).into_iter().filter(|&i| states[i] != RunState::Finished).collect();
     let total_steps: u64 = grid.cells.iter().map(|c| c.config.train.steps).sum();
     if args.jobs == Some(0) {
         bail!("--jobs 0: at least one worker is needed");
@@ -643,6 +745,9 @@ fn sbatch_script(args: &SweepArgs, grid: &Grid, pending: &[usize]) -> anyhow::Re
     s.push_str("#SBATCH --job-name=acssil-sweep\n");
     s.push_str(&format!("#SBATCH --array={array}\n"));
     s.push_str("#SBATCH --ntasks=1\n#SBATCH --cpus-per-task=1\n");
+    // A preempted or failed-node task goes back in the queue and, started again, resumes its
+    // run from the checkpoint (run_cell); its log keeps the first attempt's lines.
+    s.push_str("#SBATCH --requeue\n#SBATCH --open-mode=append\n");
     if let Some(p) = &args.partition {
         s.push_str(&format!("#SBATCH --partition={p}\n"));
     }
@@ -720,6 +825,56 @@ mod tests {
         let b: toml::Table = toml::from_str("[ssil]\nk_neighbours = 10\n[replay]\ndemos = \"none\"").unwrap();
         assert_eq!(assignments(&a, "").unwrap(), vec!["replay.demos=\"none\"", "ssil.k_neighbours=10"]);
         assert_eq!(assignments(&a, "").unwrap(), assignments(&b, "").unwrap());
+    }
+
+    #[test]
+    fn cheapest_first_ranks_runs_by_the_core_seconds_their_grid_records() {
+        let out = std::env::temp_dir().join(format!("acssil-sweep-order-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let text = "out = \"x\"\nsteps = 2000\n[[cells]]\ntasks = [\"needle-pick\"]\nmethods = [\"base-ac\", \"col\"]\nseeds = [1, 2]\n";
+        let grid = Grid::parse(text, Path::new("order.toml"), Some(&out)).unwrap();
+        let names: Vec<String> = grid.cells.iter().map(Cell::name).collect();
+        assert_eq!(
+            names,
+            ["needle-pick/base-ac/s1", "needle-pick/base-ac/s2", "needle-pick/col/s1", "needle-pick/col/s2"]
+        );
+        let header = "step,episode,kind,train/success_rate,eval/success_rate,eval/return,train/critic_loss,train/actor_loss,train/q_mean,train/ssil_distance,perf/knn_ms,perf/env_steps_per_s,perf/update_steps_per_s";
+        // Base AC: 1,000 steps at 1,000/s in the seed phase (20 episodes, no update), then
+        // 1,000 at 1,000/s and 20 x 40 updates at 400/s: 4 s for 2,000 steps. CoL: ten times slower.
+        let write = |cell: usize, env: f64, upd: f64| {
+            let dir = &grid.cells[cell].dir;
+            std::fs::create_dir_all(dir).unwrap();
+            let rows = format!(
+                "{header}\n1000,20,train,0,,,,,,,0.0,{env},0.0\n2000,20,eval,,0,-50,,,,,,,\n2000,40,train,0,,,1,1,1,0,0.0,{env},{upd}\n"
+            );
+            std::fs::write(dir.join("metrics.csv"), rows).unwrap();
+        };
+        write(0, 1000.0, 400.0);
+        write(3, 100.0, 40.0);
+        let rate = seconds_per_step(&grid.cells[0].dir, &grid.cells[0].config).unwrap();
+        assert!((rate - 0.002).abs() < 1e-12, "{rate}");
+        let rate = seconds_per_step(&grid.cells[3].dir, &grid.cells[3].config).unwrap();
+        assert!((rate - 0.02).abs() < 1e-12, "{rate}");
+        assert_eq!(seconds_per_step(&grid.cells[1].dir, &grid.cells[1].config), None, "no metrics.csv");
+
+        // CoL s2 has 100 steps left (2 s), Base AC 2,000 each (4 s), CoL s1 2,000 at CoL's rate (40 s).
+        let states = [
+            RunState::Unstarted { leftovers: false },
+            RunState::Unstarted { leftovers: false },
+            RunState::Unstarted { leftovers: false },
+            RunState::Interrupted { step: 1900 },
+        ];
+        let cost = seconds_left(&grid, &states);
+        assert!((cost[0] - 4.0).abs() < 1e-9 && (cost[1] - 4.0).abs() < 1e-9, "{cost:?}");
+        assert!((cost[2] - 40.0).abs() < 1e-9 && (cost[3] - 2.0).abs() < 1e-9, "{cost:?}");
+        assert_eq!(ordered(&grid, &states, Order::Cheapest), [3, 0, 1, 2]);
+        assert_eq!(ordered(&grid, &states, Order::Grid), [0, 1, 2, 3]);
+        // A finished run costs nothing; with nothing measured, steps left decide.
+        let finished = [RunState::Finished, states[1], states[2], states[3]];
+        assert_eq!(seconds_left(&grid, &finished)[0], 0.0);
+        let _ = std::fs::remove_dir_all(&out);
+        let bare = Grid::parse(text, Path::new("order.toml"), Some(&out)).unwrap();
+        assert_eq!(seconds_left(&bare, &states), [2000.0, 2000.0, 2000.0, 100.0]);
     }
 
     #[test]

@@ -163,13 +163,53 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
     let on_slurm = root.join("slurm");
     let script = sweep(&smoke_grid(), &on_slurm, &["--slurm", "--dry-run", "--max-parallel", "2"]);
     let script = text(&script);
-    for line in ["#SBATCH --array=0-7%2", "#SBATCH --cpus-per-task=1", "--index \"$SLURM_ARRAY_TASK_ID\""] {
+    for line in [
+        "#SBATCH --array=0-7%2",
+        "#SBATCH --cpus-per-task=1",
+        "#SBATCH --requeue",
+        "#SBATCH --open-mode=append",
+        "--index \"$SLURM_ARRAY_TASK_ID\"",
+    ] {
         assert!(script.contains(line), "the script has {line:?}: {script}");
     }
     let submit = submit_to(&on_slurm, &cluster);
     assert!(submit.status.success(), "{}", text(&submit));
     let job = String::from_utf8_lossy(&submit.stdout).trim().to_string();
     assert!(job.parse::<u64>().is_ok(), "sbatch's job id on stdout: {job:?}");
+    // Preempted: one array task requeued (`scontrol requeue`, as a cluster does to a preempted
+    // or failed-node job) once its run has a checkpoint and no policy. Slurm holds a requeued
+    // job back for a while (Reason=BeginTime); the test lets it start again at once.
+    let scontrol = |args: &[&str]| {
+        let o = Command::new("scontrol").args(args).env("SLURM_CONF", &cluster.conf).output().unwrap();
+        assert!(o.status.success(), "scontrol {args:?}: {}", text(&o));
+    };
+    let task_state = |task: &str| {
+        let q = Command::new("squeue")
+            .args(["-h", "-j", task, "-o", "%T"])
+            .env("SLURM_CONF", &cluster.conf)
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&q.stdout).trim().to_string()
+    };
+    let started = Instant::now();
+    let preempted = loop {
+        let mid = CELLS.iter().position(|c| {
+            on_slurm.join(c).join("checkpoint.safetensors").exists()
+                && !on_slurm.join(c).join("policy.safetensors").exists()
+        });
+        if let Some(i) = mid {
+            break i;
+        }
+        assert!(started.elapsed() < Duration::from_secs(600), "no array task was caught mid-run within 600 s");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let task = format!("{job}_{preempted}");
+    scontrol(&["requeue", &task]);
+    while task_state(&task) != "PENDING" {
+        assert!(started.elapsed() < Duration::from_secs(600), "{task} was not requeued: {}", task_state(&task));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    scontrol(&["update", &format!("jobid={task}"), "StartTime=now"]);
     let started = Instant::now();
     loop {
         let q = Command::new("squeue")
@@ -201,8 +241,14 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
             "{cell}"
         );
     }
-    let logs = std::fs::read_dir(on_slurm.join("slurm/logs")).unwrap().count();
-    assert_eq!(logs, 8, "one log per array task");
+    let logs: Vec<PathBuf> =
+        std::fs::read_dir(on_slurm.join("slurm/logs")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(logs.len(), 8, "one log per array task");
+    // The requeued task's log holds both attempts: the kill, then the resume from the checkpoint.
+    let log = logs.iter().find(|p| p.to_string_lossy().ends_with(&format!("_{preempted}.log"))).unwrap();
+    let log = std::fs::read_to_string(log).unwrap();
+    assert!(log.contains("DUE TO JOB REQUEUE"), "{log}");
+    assert!(log.contains("resumed from its checkpoint at step 1000"), "{log}");
     let resubmit = submit_to(&on_slurm, &cluster);
     assert!(resubmit.status.success() && text(&resubmit).contains("nothing to submit"), "{}", text(&resubmit));
     drop(cluster);
