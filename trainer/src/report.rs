@@ -328,6 +328,29 @@ fn bootstrap_ci(
     (percentile(&stats, 2.5), percentile(&stats, 97.5))
 }
 
+/// A stream of its own per interval (FNV-1a of its name, xor the report's seed): an interval
+/// depends on its own runs only, and the same runs give the same bytes.
+fn rng_for(name: &str) -> rand_chacha::ChaCha8Rng {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in name.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    rand_chacha::ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED ^ h)
+}
+
+/// The 95% bootstrap interval of the mean; none for a single run (a point is no interval).
+fn mean_interval(v: &[f64], name: &str) -> Option<(f64, f64)> {
+    (v.len() >= 2).then(|| bootstrap_ci(&[v.to_vec()], |s| mean(&s[0]), &mut rng_for(name)))
+}
+
+/// The 95% bootstrap interval of mean(x) - mean(y), each side resampled on its own; none
+/// unless both sides have two runs or more.
+fn difference_interval(x: &[f64], y: &[f64], name: &str) -> Option<(f64, f64)> {
+    (x.len() >= 2 && y.len() >= 2)
+        .then(|| bootstrap_ci(&[x.to_vec(), y.to_vec()], |s| mean(&s[0]) - mean(&s[1]), &mut rng_for(name)))
+}
+
 /// P(X > Y) as rliable defines it: per task, the share of run pairs where x beats y (ties
 /// count half), averaged over tasks. `pairs[t] = (x's scores, y's scores)` of task t.
 pub fn probability_of_improvement(pairs: &[(Vec<f64>, Vec<f64>)]) -> f64 {
@@ -351,8 +374,214 @@ pub fn probability_of_improvement(pairs: &[(Vec<f64>, Vec<f64>)]) -> f64 {
     pairs.iter().map(per_task).sum::<f64>() / pairs.len() as f64
 }
 
-fn fmt_ms(v: &[f64]) -> String {
-    format!("{:.2} ± {:.2} ({})", mean(v), std(v), v.len())
+/// `0.40 ± 0.40 [0.00, 0.80] (3)`: mean ± std, the 95% interval of the mean, the run count;
+/// a single run is its value and count alone.
+fn fmt_summary(v: &[f64], interval: Option<(f64, f64)>) -> String {
+    match interval {
+        Some((lo, hi)) => format!("{:.2} ± {:.2} [{lo:.2}, {hi:.2}] ({})", mean(v), std(v), v.len()),
+        None if v.len() == 1 => format!("{:.2} (1)", v[0]),
+        None => format!("{:.2} ± {:.2} ({})", mean(v), std(v), v.len()),
+    }
+}
+
+/// A cell's finished runs summarised, with the interval seeded by the cell's label.
+fn cell_summary(c: &Cell) -> String {
+    let finals = c.finals();
+    if finals.is_empty() {
+        return "—".to_string();
+    }
+    fmt_summary(&finals, mean_interval(&finals, &c.label))
+}
+
+/// The paper's value of a Table I method on the task of index `t`: its mean (Base AC's from
+/// the text, where it gives one).
+fn paper_mean(t: usize, m: Method) -> Option<f64> {
+    match m {
+        Method::BaseAc => BASE_AC_PAPER[t],
+        _ => TABLE_I.iter().find(|(pm, _)| *pm == m).map(|(_, v)| v[t].0),
+    }
+}
+
+/// The paper's "action-based" columns of Table I, against which it claims AC-SSIL on par or above.
+const ACTION_BASED: [Method; 4] = [Method::Ddpgbc, Method::Awac, Method::Col, Method::Dex];
+
+/// AC-SSIL's PegTransfer cells that vary only `key` (Fig. 5 (b), (c)), by the value `value`
+/// reads, the one with the most finished runs for each value.
+fn sensitivity_cells<'a>(cells: &'a [Cell], key: &str, value: &dyn Fn(&Config) -> usize) -> BTreeMap<usize, &'a Cell> {
+    let mut by_value: BTreeMap<usize, &Cell> = BTreeMap::new();
+    for c in cells.iter().filter(|c| {
+        c.task == Task::PegTransfer && c.method == Method::AcSsil && c.varies_only(key) && !c.finals().is_empty()
+    }) {
+        let best = by_value.entry(value(&c.config)).or_insert(c);
+        if c.finals().len() > best.finals().len() {
+            *best = c;
+        }
+    }
+    by_value
+}
+
+fn k_of(c: &Config) -> usize {
+    c.ssil.k_neighbours
+}
+
+/// The demo amount, all demos (`train.demo_episodes = 0`) sorting last.
+fn demos_of(c: &Config) -> usize {
+    if c.train.demo_episodes == 0 {
+        usize::MAX
+    } else {
+        c.train.demo_episodes
+    }
+}
+
+fn demos_name(n: usize) -> String {
+    if n == usize::MAX {
+        "all demos".to_string()
+    } else {
+        format!("{n} demos")
+    }
+}
+
+/// What an interval of a difference says: above zero, below it, or neither.
+fn sign_verdict(interval: Option<(f64, f64)>, above: &str, below: &str, neither: &str, short: &str) -> String {
+    match interval {
+        Some((lo, _)) if lo > 0.0 => above.to_string(),
+        Some((_, hi)) if hi < 0.0 => below.to_string(),
+        Some(_) => neither.to_string(),
+        None => short.to_string(),
+    }
+}
+
+/// The paper's claims, each with ours and a verdict from the intervals (rows of a table).
+fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
+    let finals = |t: Task, m: Method| table_cell(cells, t, m).map(Cell::finals).unwrap_or_default();
+    let summary = |t: Task, m: Method| {
+        let v = finals(t, m);
+        if v.is_empty() {
+            "not run".to_string()
+        } else {
+            fmt_summary(&v, mean_interval(&v, &format!("claim {t} {m}")))
+        }
+    };
+    let too_few = "not resolved: needs 2 or more finished runs on each side";
+    let mut rows = Vec::new();
+    for (task, paper) in [(Task::PegTransfer, "0.81 → 0.94"), (Task::NeedleRegrasp, "0.02 → 0.83")] {
+        let (ours, base) = (finals(task, Method::AcSsil), finals(task, Method::BaseAc));
+        let diff = difference_interval(&ours, &base, &format!("claim lift {task}"));
+        let mut text = format!("Base AC {} → AC-SSIL {}", summary(task, Method::BaseAc), summary(task, Method::AcSsil));
+        if !ours.is_empty() && !base.is_empty() {
+            let _ = write!(text, "; difference {:+.2}", mean(&ours) - mean(&base));
+            if let Some((lo, hi)) = diff {
+                let _ = write!(text, " [{lo:+.2}, {hi:+.2}]");
+            }
+        }
+        let verdict = sign_verdict(
+            diff,
+            "holds: the lift's interval is above 0",
+            "contradicted: AC-SSIL is below Base AC",
+            "not shown: the lift's interval holds 0",
+            too_few,
+        );
+        rows.push([format!("AC-SSIL lifts {task} over Base AC"), paper.to_string(), text, verdict]);
+    }
+    let ours_by_task: Vec<(Task, Vec<f64>)> = Task::ALL.iter().map(|&t| (t, finals(t, Method::AcSsil))).collect();
+    for m in ACTION_BASED {
+        let pairs: Vec<(Vec<f64>, Vec<f64>)> = ours_by_task
+            .iter()
+            .map(|(t, x)| (x.clone(), finals(*t, m)))
+            .filter(|(x, y)| !x.is_empty() && !y.is_empty())
+            .collect();
+        let paper = Task::ALL
+            .iter()
+            .enumerate()
+            .map(|(t, _)| {
+                format!("{:.2} vs {:.2}", paper_mean(t, Method::AcSsil).unwrap_or(0.0), paper_mean(t, m).unwrap_or(0.0))
+            })
+            .collect::<Vec<_>>()
+            .join(", ");
+        if pairs.is_empty() {
+            rows.push([format!("AC-SSIL on par with or above {m}"), paper, "not run".into(), too_few.into()]);
+            continue;
+        }
+        let p = probability_of_improvement(&pairs);
+        let resampled = pairs.iter().any(|(x, y)| x.len() > 1 || y.len() > 1);
+        let interval = resampled.then(|| {
+            let strata: Vec<Vec<f64>> = pairs.iter().flat_map(|(x, y)| [x.clone(), y.clone()]).collect();
+            let poi = |s: &[Vec<f64>]| {
+                probability_of_improvement(&s.chunks(2).map(|p| (p[0].clone(), p[1].clone())).collect::<Vec<_>>())
+            };
+            bootstrap_ci(&strata, poi, &mut rng_for(&format!("claim par {m}")))
+        });
+        let runs: usize = pairs.iter().map(|(_, y)| y.len()).sum();
+        let mut text = format!("P(AC-SSIL > {m}) = {p:.2}");
+        if let Some((lo, hi)) = interval {
+            let _ = write!(text, " [{lo:.2}, {hi:.2}]");
+        }
+        let tasks = if pairs.len() == 1 { "1 task".to_string() } else { format!("{} tasks", pairs.len()) };
+        let _ = write!(text, " over {tasks} ({runs} runs of {m})");
+        let verdict = match interval {
+            Some((lo, _)) if lo > 0.5 => "holds: above".to_string(),
+            Some((_, hi)) if hi >= 0.5 => "holds: on par (the interval holds 0.5)".to_string(),
+            Some(_) => format!("contradicted: AC-SSIL is below {m}"),
+            None => "not resolved: one run a side per task, no interval".to_string(),
+        };
+        rows.push([format!("AC-SSIL on par with or above {m}"), paper, text, verdict]);
+    }
+    let ks = sensitivity_cells(cells, "ssil.k_neighbours", &k_of);
+    let k_text = ks.iter().map(|(k, c)| format!("K = {k}: {}", cell_summary(c))).collect::<Vec<_>>().join("; ");
+    let k_verdict = match ks.get(&5) {
+        _ if ks.len() < 2 => "not resolved: fewer than two values of K run".to_string(),
+        None => "not resolved: no K = 5 cell".to_string(),
+        Some(five) => {
+            let fives = five.finals();
+            match mean_interval(&fives, &five.label) {
+                _ if ks.values().any(|c| c.finals().len() < 2) => "not resolved: some K has a single run".to_string(),
+                None => "not resolved: K = 5 has a single run".to_string(),
+                Some((_, hi)) => {
+                    let better: Vec<String> =
+                        ks.iter().filter(|(_, c)| mean(&c.finals()) > hi).map(|(k, _)| format!("K = {k}")).collect();
+                    if better.is_empty() {
+                        "holds: no K's mean is above K = 5's interval".to_string()
+                    } else {
+                        format!("contradicted: {} above K = 5's interval", better.join(", "))
+                    }
+                }
+            }
+        }
+    };
+    rows.push([
+        "K around 5 works best (PegTransfer)".into(),
+        "Fig. 5 (b)".into(),
+        if k_text.is_empty() { "not run".into() } else { k_text },
+        k_verdict,
+    ]);
+    let demos = sensitivity_cells(cells, "train.demo_episodes", &demos_of);
+    let mut demo_text =
+        demos.iter().map(|(n, c)| format!("{}: {}", demos_name(*n), cell_summary(c))).collect::<Vec<_>>().join("; ");
+    let (fewest, most) = (demos.values().next(), demos.values().last());
+    let demo_verdict = match (fewest, most) {
+        (Some(a), Some(b)) if demos.len() >= 2 => {
+            let diff = difference_interval(&b.finals(), &a.finals(), "claim demos");
+            let _ = write!(demo_text, "; most − fewest {:+.2}", mean(&b.finals()) - mean(&a.finals()));
+            if let Some((lo, hi)) = diff {
+                let _ = write!(demo_text, " [{lo:+.2}, {hi:+.2}]");
+            }
+            sign_verdict(
+                diff,
+                "holds: the most demos beat the fewest",
+                "contradicted: the fewest demos do better",
+                "not shown: the difference's interval holds 0",
+                too_few,
+            )
+        }
+        _ => "not resolved: fewer than two demo amounts run".to_string(),
+    };
+    rows.push([
+        "More demos help (PegTransfer)".into(),
+        "Fig. 5 (c)".into(),
+        if demo_text.is_empty() { "not run".into() } else { demo_text },
+        demo_verdict,
+    ]);
+    rows
 }
 
 fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figures: &[(String, String)]) -> String {
@@ -365,8 +594,9 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         md,
         "Built by `acssil report {roots_text}` from {n_runs} run folders ({n_finished} finished) in {} cells. A cell is the seeds of \
          one folder whose configs (and scene versions) are equal apart from the seed; cells are never pooled. \
-         Success is the evaluation at the run's last step (`train.eval_episodes`, 20 by default); ± is the standard deviation over seeds \
-         (population), with the number of seeds in brackets. Unfinished runs are listed but not counted.\n",
+         Success is the evaluation at the run's last step (`train.eval_episodes`, 20 by default). A cell reads mean ± std over \
+         seeds (population), [the 95% bootstrap interval of the mean] ({BOOTSTRAP_REPS} resamples) and (the number of seeds); \
+         a single run has no interval. Unfinished runs are listed but not counted.\n",
         cells.len()
     );
 
@@ -374,27 +604,102 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
     let _ = writeln!(
         md,
         "The paper's protocol (`replay.demos = \"recorded\"`, every other setting at its default; the k-NN search \
-         may be either exact one). Ours, then the paper's value (10 seeds); Base AC's paper values are from its text.\n"
+         may be either exact one). Ours, then the paper's value (10 seeds); Base AC's paper values are from its text. \
+         **Bold**: our interval misses the paper's value by more than one evaluation episode \
+         (1/`train.eval_episodes`, 0.05 by default: our success rates move in those steps).\n"
     );
     let methods: Vec<Method> = std::iter::once(Method::BaseAc).chain(TABLE_I.iter().map(|(m, _)| *m)).collect();
     let _ = writeln!(md, "| task | {} |", methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(" | "));
     let _ = writeln!(md, "|---|{}", "---|".repeat(methods.len()));
+    let mut verdicts = Vec::new();
     for (t, task) in Task::ALL.iter().enumerate() {
         let mut row = format!("| {task} |");
+        let (mut below, mut above, mut inside, mut single, mut missing) = (vec![], vec![], 0, 0, 0);
         for m in &methods {
-            let ours = table_cell(cells, *task, *m).map_or_else(|| "—".to_string(), |c| fmt_ms(&c.finals()));
-            let paper = match m {
-                Method::BaseAc => BASE_AC_PAPER[t].map_or_else(|| "—".to_string(), |v| format!("{v:.2}")),
+            let paper = paper_mean(t, *m);
+            let paper_text = match m {
+                Method::BaseAc => paper.map_or_else(|| "—".to_string(), |v| format!("{v:.2}")),
                 _ => TABLE_I
                     .iter()
                     .find(|(pm, _)| pm == m)
                     .map_or_else(String::new, |(_, v)| format!("{:.2} ± {:.2}", v[t].0, v[t].1)),
             };
-            let _ = write!(row, " {ours} · paper {paper} |");
+            let ours = match table_cell(cells, *task, *m) {
+                None => {
+                    missing += 1;
+                    "—".to_string()
+                }
+                Some(c) => {
+                    let finals = c.finals();
+                    let interval = mean_interval(&finals, &c.label);
+                    let text = fmt_summary(&finals, interval);
+                    // A gap under one evaluation episode (success moves in steps of
+                    // 1/eval_episodes) is below what our numbers resolve.
+                    let step = 1.0 / c.config.train.eval_episodes.max(1) as f64;
+                    match (interval, paper) {
+                        (Some((lo, hi)), Some(p)) if p < lo - step || p > hi + step => {
+                            let note = format!("{m} ({:.2} [{lo:.2}, {hi:.2}] vs {p:.2})", mean(&finals));
+                            if p < lo {
+                                above.push(note)
+                            } else {
+                                below.push(note)
+                            }
+                            format!("**{text}**")
+                        }
+                        (Some(_), Some(_)) => {
+                            inside += 1;
+                            text
+                        }
+                        (None, _) => {
+                            single += 1;
+                            text
+                        }
+                        (Some(_), None) => text,
+                    }
+                }
+            };
+            let _ = write!(row, " {ours} · paper {paper_text} |");
         }
         let _ = writeln!(md, "{row}");
+        let mut parts = Vec::new();
+        if !below.is_empty() {
+            parts.push(format!("ours below the paper for {}", below.join(", ")));
+        }
+        if !above.is_empty() {
+            parts.push(format!("ours above the paper for {}", above.join(", ")));
+        }
+        if below.is_empty() && above.is_empty() && inside > 0 {
+            parts.push("no interval misses the paper's value".to_string());
+        }
+        if inside > 0 && !(below.is_empty() && above.is_empty()) {
+            let (noun, verb) = if inside == 1 { ("interval", "holds") } else { ("intervals", "hold") };
+            parts.push(format!("{inside} other {noun} {verb} the paper's value"));
+        }
+        if single > 0 {
+            parts.push(format!("{single} with a single run (no interval)"));
+        }
+        if missing > 0 {
+            parts.push(format!("{missing} not run"));
+        }
+        verdicts.push(format!("- {task}: {}.", parts.join("; ")));
+    }
+    let _ = writeln!(md);
+    for v in verdicts {
+        let _ = writeln!(md, "{v}");
     }
 
+    let _ = writeln!(md, "\n## The paper's claims\n");
+    let _ = writeln!(
+        md,
+        "Each with ours from the Table I cells (and Fig. 5's PegTransfer cells) and a verdict from the 95% bootstrap \
+         intervals: a difference of means whose interval excludes 0, or the probability of improvement whose \
+         interval excludes 0.5.\n"
+    );
+    let _ = writeln!(md, "| claim | paper | ours | verdict |");
+    let _ = writeln!(md, "|---|---|---|---|");
+    for [claim, paper, ours, verdict] in claims(cells) {
+        let _ = writeln!(md, "| {claim} | {paper} | {ours} | {verdict} |");
+    }
     let _ = writeln!(md, "\n## Aggregates (rliable)\n");
     let _ = writeln!(
         md,
@@ -403,12 +708,20 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
          runs, seeded {BOOTSTRAP_SEED:#x} xor the method's index so that each row depends on its own runs only); and the probability that AC-SSIL beats each method (per task, the share of \
          run pairs AC-SSIL wins, ties half, averaged over the tasks both have runs on), with its interval.\n"
     );
-    let _ = writeln!(md, "| method | tasks | runs | IQM | 95% CI | P(AC-SSIL > method) | 95% CI |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
     let finals_of = |m: Method| -> Vec<(Task, Vec<f64>)> {
         Task::ALL.iter().filter_map(|&t| table_cell(cells, t, m).map(|c| (t, c.finals()))).collect()
     };
     let ours = finals_of(Method::AcSsil);
+    if methods.iter().all(|m| finals_of(*m).is_empty()) {
+        let _ = writeln!(
+            md,
+            "No cell under the paper's protocol has a finished run, so there is nothing to aggregate here; every \
+             cell's own numbers are under Every cell, and its curves in cells.svg."
+        );
+    } else {
+        let _ = writeln!(md, "| method | tasks | runs | IQM | 95% CI | P(AC-SSIL > method) | 95% CI |");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    }
     for m in &methods {
         let per_task = finals_of(*m);
         if per_task.is_empty() {
@@ -420,9 +733,15 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         );
         let strata: Vec<Vec<f64>> = per_task.iter().map(|(_, v)| v.clone()).collect();
         let pooled_iqm = |s: &[Vec<f64>]| iqm(&s.concat());
-        let (lo, hi) = bootstrap_ci(&strata, pooled_iqm, &mut rng);
+        // One run per task resamples to itself: a point, not an interval.
+        let interval = if strata.iter().all(|s| s.len() == 1) {
+            "—".to_string()
+        } else {
+            let (lo, hi) = bootstrap_ci(&strata, pooled_iqm, &mut rng);
+            format!("[{lo:.3}, {hi:.3}]")
+        };
         let mut row = format!(
-            "| {m} | {} | {} | {:.3} | [{lo:.3}, {hi:.3}] |",
+            "| {m} | {} | {} | {:.3} | {interval} |",
             per_task.len(),
             strata.iter().map(Vec::len).sum::<usize>(),
             pooled_iqm(&strata)
@@ -438,9 +757,14 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
             let poi = |s: &[Vec<f64>]| {
                 probability_of_improvement(&s.chunks(2).map(|p| (p[0].clone(), p[1].clone())).collect::<Vec<_>>())
             };
-            let (lo, hi) = bootstrap_ci(&strata, poi, &mut rng);
+            let interval = if strata.iter().all(|s| s.len() == 1) {
+                "—".to_string()
+            } else {
+                let (lo, hi) = bootstrap_ci(&strata, poi, &mut rng);
+                format!("[{lo:.3}, {hi:.3}]")
+            };
             let tasks = if pairs.len() == 1 { "1 task".to_string() } else { format!("{} tasks", pairs.len()) };
-            let _ = write!(row, " {:.3} ({tasks}) | [{lo:.3}, {hi:.3}] |", probability_of_improvement(&pairs));
+            let _ = write!(row, " {:.3} ({tasks}) | {interval} |", probability_of_improvement(&pairs));
         }
         let _ = writeln!(md, "{row}");
     }
@@ -473,7 +797,7 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
             c.runs.iter().map(|r| r.seed.to_string()).collect::<Vec<_>>().join(", "),
             finals.len(),
             if unfinished.is_empty() { String::new() } else { format!(" (in progress: {})", unfinished.join(", ")) },
-            if finals.is_empty() { "—".to_string() } else { fmt_ms(&finals) },
+            cell_summary(c),
         );
     }
     if !skipped.is_empty() {
@@ -485,12 +809,14 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
     md
 }
 
-/// One learning-curve series: mean over the finished runs at each step, and the std band.
+/// One learning-curve series: the mean over the finished runs at each step, and the 95%
+/// bootstrap interval of that mean as its band (none where a step has a single run).
 struct Series {
     label: String,
     /// Index into the palette: a method keeps its colour in every panel.
     colour: usize,
-    points: Vec<(f64, f64, f64)>,
+    /// (K steps, mean, interval low, interval high).
+    points: Vec<(f64, f64, f64, f64)>,
 }
 
 fn series(label: String, colour: usize, cell: &Cell) -> Option<Series> {
@@ -504,12 +830,22 @@ fn series(label: String, colour: usize, cell: &Cell) -> Option<Series> {
             at.entry(s).or_default().push(v);
         }
     }
-    let points = at.into_iter().map(|(s, v)| (s as f64 / 1000.0, mean(&v), std(&v))).collect();
+    let points = at
+        .into_iter()
+        .map(|(s, v)| {
+            let m = mean(&v);
+            let (lo, hi) = mean_interval(&v, &format!("{} at {s}", cell.label)).unwrap_or((m, m));
+            (s as f64 / 1000.0, m, lo, hi)
+        })
+        .collect();
     Some(Series { label: format!("{label} ({})", finished.len()), colour, points })
 }
 
 /// A figure's panels: (title, series).
 type Panels = Vec<(String, Vec<Series>)>;
+
+/// The band caption every figure shares.
+const BAND: &str = "mean over seeds; band: the 95% bootstrap interval of the mean, where a cell has two seeds or more";
 
 fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, String)>> {
     let colour = |m: Method| Method::ALL.iter().position(|x| *x == m).unwrap_or(0);
@@ -525,26 +861,13 @@ fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, Stri
             .collect()
     };
     let table_methods: Vec<Method> = std::iter::once(Method::BaseAc).chain(TABLE_I.iter().map(|(m, _)| *m)).collect();
-    let peg = |m: Method, key: &str| -> Vec<&Cell> {
-        cells
-            .iter()
-            .filter(|c| c.task == Task::PegTransfer && c.method == m && c.varies_only(key) && !c.finals().is_empty())
-            .collect()
-    };
     // One series per value of `key` among AC-SSIL's PegTransfer cells that vary only it. The
     // default value's cell is AC-SSIL's Table I cell, so it keeps AC-SSIL's colour; the other
     // values take the remaining colours in order.
     let sensitivity = |key: &str, value: &dyn Fn(&Config) -> usize, name: &dyn Fn(usize) -> String| -> Vec<Series> {
-        let mut by_value: BTreeMap<usize, &Cell> = BTreeMap::new();
-        for c in peg(Method::AcSsil, key) {
-            let best = by_value.entry(value(&c.config)).or_insert(c);
-            if c.finals().len() > best.finals().len() {
-                *best = c;
-            }
-        }
         let ac_ssil = colour(Method::AcSsil);
         let mut others = (0..).filter(|&i| i != ac_ssil);
-        by_value
+        sensitivity_cells(cells, key, value)
             .into_iter()
             .filter_map(|(v, c)| {
                 let chosen = if c.is_paper_protocol() { ac_ssil } else { others.next().unwrap_or(0) };
@@ -552,33 +875,41 @@ fn write_figures(cells: &[Cell], out: &Path) -> anyhow::Result<Vec<(String, Stri
             })
             .collect()
     };
-    let k_series = sensitivity("ssil.k_neighbours", &|c| c.ssil.k_neighbours, &|k| format!("K = {k}"));
-    let demo_series = sensitivity(
-        "train.demo_episodes",
-        &|c| if c.train.demo_episodes == 0 { usize::MAX } else { c.train.demo_episodes },
-        &|n| if n == usize::MAX { "all demos".to_string() } else { format!("{n} demos") },
-    );
+    let k_series = sensitivity("ssil.k_neighbours", &k_of, &|k| format!("K = {k}"));
+    let demo_series = sensitivity("train.demo_episodes", &demos_of, &demos_name);
     let ablation: Vec<Series> = [Method::BaseAc, Method::ActorSsil, Method::AcSsil]
         .iter()
         .filter_map(|&m| table_cell(cells, Task::PegTransfer, m).and_then(|c| series(m.to_string(), colour(m), c)))
         .collect();
-    let figures: [(&str, String, Panels); 3] = [
-        (
-            "curves-table1.svg",
-            "Learning curves of the Table I methods (mean over seeds, band ± 1 std)".into(),
-            methods_panels(&table_methods),
-        ),
+    // Every cell, whatever its settings: a user's own grid gets its curves too.
+    let every_cell: Panels = Task::ALL
+        .iter()
+        .map(|&t| {
+            let s = cells.iter().filter(|c| c.task == t).enumerate().filter_map(|(i, c)| {
+                let name = Path::new(&c.label)
+                    .file_name()
+                    .map_or_else(|| c.label.clone(), |n| n.to_string_lossy().into_owned());
+                series(name, i, c)
+            });
+            (t.to_string(), s.collect::<Vec<_>>())
+        })
+        .filter(|(_, s)| !s.is_empty())
+        .collect();
+    let figures: [(&str, String, Panels); 4] = [
+        ("curves-table1.svg", format!("Learning curves of the Table I methods ({BAND})"), methods_panels(&table_methods)),
         (
             "fig4.svg",
-            "Fig. 4 analogue: Base AC, AC-BC, AC-STD and AC-SSIL (mean over seeds, band ± 1 std)".into(),
+            format!("Fig. 4 analogue: Base AC, AC-BC, AC-STD and AC-SSIL ({BAND})"),
             methods_panels(&[Method::BaseAc, Method::AcBc, Method::AcStd, Method::AcSsil]),
         ),
         (
             "fig5.svg",
-            "Fig. 5 analogue on PegTransfer: (a) the ablation, (b) the number K of neighbours, (c) the demo amount"
-                .into(),
+            format!(
+                "Fig. 5 analogue on PegTransfer: (a) the ablation, (b) the number K of neighbours, (c) the demo amount ({BAND})"
+            ),
             vec![("(a) ablation".into(), ablation), ("(b) K".into(), k_series), ("(c) demos".into(), demo_series)],
         ),
+        ("cells.svg", format!("Every cell's learning curve, one panel per task ({BAND})"), every_cell),
     ];
     let mut written = Vec::new();
     for (file, caption, panels) in figures {
@@ -608,40 +939,50 @@ fn draw(panels: &Panels) -> anyhow::Result<String> {
     ];
     let cols = if panels.len() == 4 { 2 } else { panels.len().min(3) };
     let rows = panels.len().div_ceil(cols);
+    // The legend sits right of each chart, one line a series, so that it never covers a curve
+    // however many cells a panel holds.
+    const CHART_W: u32 = 480;
+    const LEGEND_W: u32 = 210;
+    const LINE_H: u32 = 15;
+    let most = panels.iter().map(|(_, s)| s.len()).max().unwrap_or(0) as u32;
+    let panel_h = 340.max(60 + LINE_H * most);
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (480 * cols as u32, 340 * rows as u32)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, ((CHART_W + LEGEND_W) * cols as u32, panel_h * rows as u32))
+            .into_drawing_area();
         root.fill(&WHITE)?;
         for (area, (title, series)) in root.split_evenly((rows, cols)).iter().zip(panels) {
+            let (chart_area, legend_area) = area.split_horizontally(CHART_W);
             let x_max = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).fold(1.0f64, f64::max);
-            let mut chart = ChartBuilder::on(area)
+            let mut chart = ChartBuilder::on(&chart_area)
                 .caption(title, ("sans-serif", 18))
                 .margin(12)
                 .x_label_area_size(32)
                 .y_label_area_size(40)
                 .build_cartesian_2d(0f64..x_max, 0f64..1.05f64)?;
             chart.configure_mesh().x_desc("env steps (K)").y_desc("success").light_line_style(WHITE).draw()?;
-            for s in series {
+            for (i, s) in series.iter().enumerate() {
                 let colour = COLOURS[s.colour % COLOURS.len()];
-                let band: Vec<(f64, f64)> = s
-                    .points
-                    .iter()
-                    .map(|p| (p.0, (p.1 + p.2).min(1.0)))
-                    .chain(s.points.iter().rev().map(|p| (p.0, (p.1 - p.2).max(0.0))))
-                    .collect();
-                chart.draw_series(std::iter::once(Polygon::new(band, colour.mix(0.15).filled())))?;
-                chart
-                    .draw_series(LineSeries::new(s.points.iter().map(|p| (p.0, p.1)), colour.stroke_width(2)))?
-                    .label(s.label.clone())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
-            }
-            if !series.is_empty() {
-                chart
-                    .configure_series_labels()
-                    .position(SeriesLabelPosition::LowerRight)
-                    .background_style(WHITE.mix(0.8))
-                    .border_style(BLACK)
-                    .draw()?;
+                // Past the palette, colours repeat with dashed lines.
+                let dashed = s.colour >= COLOURS.len();
+                if s.points.iter().any(|p| p.3 > p.2) {
+                    let band: Vec<(f64, f64)> =
+                        s.points.iter().map(|p| (p.0, p.3)).chain(s.points.iter().rev().map(|p| (p.0, p.2))).collect();
+                    chart.draw_series(std::iter::once(Polygon::new(band, colour.mix(0.15).filled())))?;
+                }
+                let line = s.points.iter().map(|p| (p.0, p.1));
+                if dashed {
+                    chart.draw_series(DashedLineSeries::new(line, 6, 4, colour.stroke_width(2)))?;
+                } else {
+                    chart.draw_series(LineSeries::new(line, colour.stroke_width(2)))?;
+                }
+                let y = 40 + LINE_H as i32 * i as i32;
+                let key: Vec<(i32, i32)> = if dashed { vec![(4, y), (10, y)] } else { vec![(4, y), (22, y)] };
+                legend_area.draw(&PathElement::new(key, colour.stroke_width(2)))?;
+                if dashed {
+                    legend_area.draw(&PathElement::new(vec![(16, y), (22, y)], colour.stroke_width(2)))?;
+                }
+                legend_area.draw(&Text::new(s.label.clone(), (28, y - 6), ("sans-serif", 12)))?;
             }
         }
         root.present()?;

@@ -47,6 +47,7 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
     run(&runs, "needle-pick/dex", "needle-pick", "dex", 1, "", 1.0, true);
     run(&runs, "needle-pick/dex", "needle-pick", "dex", 2, "[ssil]\nk_neighbours = 7\n", 0.2, true);
     run(&runs, "peg-transfer/ac-ssil", "peg-transfer", "ac-ssil", 1, "[ssil]\nknn = \"gemm\"\n", 0.75, true);
+    run(&runs, "peg-transfer/ac-ssil", "peg-transfer", "ac-ssil", 2, "[ssil]\nknn = \"gemm\"\n", 0.85, true);
     run(&runs, "peg-transfer/ac-ssil-k10", "peg-transfer", "ac-ssil", 1, "[ssil]\nk_neighbours = 10\n", 0.6, true);
     run(&runs, "peg-transfer/base-ac", "peg-transfer", "base-ac", 1, "", 0.4, false);
     std::fs::create_dir_all(runs.join("broken/s1")).unwrap();
@@ -65,27 +66,53 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
     };
 
     // Table I, needle-pick: AC-SSIL 1.0, 0.9, 0.5 -> mean 0.80, population std
-    // sqrt((0.04 + 0.01 + 0.09) / 3) = 0.216; Base AC 0.5, 0.0 -> 0.25 ± 0.25. The replay.demos
+    // sqrt((0.04 + 0.01 + 0.09) / 3) = 0.216; Base AC 0.5, 0.0 -> 0.25 ± 0.25, and its bootstrap
+    // means are 0, 0.25 or 0.5 (1/4, 1/2, 1/4): the 95% interval [0.00, 0.50]. The replay.demos
     // = "none" run and DEX's K = 7 seed are cells of their own, outside Table I.
     let np = row("needle-pick");
-    assert!(np.contains("0.80 ± 0.22 (3) · paper 0.99 ± 0.02"), "{np}");
-    assert!(np.contains("0.25 ± 0.25 (2) · paper —"), "{np}");
-    assert!(np.contains("1.00 ± 0.00 (1) · paper 0.99 ± 0.02"), "DEX seed 1 only: {np}");
-    // peg-transfer: ssil.knn chooses only the search, so that run is Table I's; Base AC is
-    // unfinished and not counted.
+    assert!(np.contains("| 0.80 ± 0.22 ["), "{np}");
+    assert!(np.contains("] (3) · paper 0.99 ± 0.02"), "{np}");
+    assert!(np.contains("0.25 ± 0.25 [0.00, 0.50] (2) · paper —"), "{np}");
+    assert!(np.contains("| 1.00 (1) · paper 0.99 ± 0.02"), "DEX seed 1 only, no interval: {np}");
+    assert!(!np.contains("**"), "no needle-pick interval misses the paper: {np}");
+    // peg-transfer: ssil.knn chooses only the search, so those runs are Table I's: 0.75 and
+    // 0.85 -> 0.80 [0.75, 0.85], which misses the paper's 0.94 by more than 1/20: bold, and
+    // said below the table. Base AC is unfinished and not counted.
     let pt = row("peg-transfer");
-    assert!(pt.contains("0.75 ± 0.00 (1) · paper 0.94 ± 0.04"), "{pt}");
+    assert!(pt.contains("**0.80 ± 0.05 [0.75, 0.85] (2)** · paper 0.94 ± 0.04"), "{pt}");
     assert!(pt.contains("— · paper 0.81"), "{pt}");
+    assert!(
+        md.contains("- peg-transfer: ours below the paper for ac-ssil (0.80 [0.75, 0.85] vs 0.94); 6 not run."),
+        "{md}"
+    );
+    assert!(
+        md.contains(
+            "- needle-pick: no interval misses the paper's value; 1 with a single run (no interval); 4 not run."
+        ),
+        "{md}"
+    );
 
-    // IQM of AC-SSIL over both tasks: [0.5, 0.75, 0.9, 1.0], one cut from each end -> 0.825.
-    // P(AC-SSIL > Base AC) on needle-pick alone: of the 6 pairs, 5 wins and a tie (0.5 = 0.5)
-    // -> 5.5 / 6 = 0.917.
+    // The paper's claims: the lift needs Base AC's runs; P(AC-SSIL > DEX) on needle-pick:
+    // 1.0 ties 1.0, 0.9 and 0.5 lose -> 0.5 / 3 = 0.17; K = 10 has one run, so K is unresolved.
+    for line in [
+        "| AC-SSIL lifts peg-transfer over Base AC | 0.81 → 0.94 | Base AC not run → AC-SSIL 0.80 ± 0.05 [0.75, 0.85] (2) | not resolved",
+        "| P(AC-SSIL > dex) = 0.17 [",
+        "over 1 task (1 runs of dex)",
+        "K = 5: 0.80 ± 0.05 [0.75, 0.85] (2); K = 10: 0.60 (1) | not resolved: some K has a single run |",
+    ] {
+        assert!(md.contains(line), "expected {line:?} in\n{md}");
+    }
+
+    // IQM of AC-SSIL over both tasks: [0.5, 0.75, 0.85, 0.9, 1.0], one cut from each end ->
+    // 0.833. P(AC-SSIL > Base AC) on needle-pick alone: of the 6 pairs, 5 wins and a tie
+    // (0.5 = 0.5) -> 5.5 / 6 = 0.917. DEX has one run a task: no interval.
     let agg = |m: &str| {
         md.lines().find(|l| l.starts_with(&format!("| {m} | "))).unwrap_or_else(|| panic!("no {m} row")).to_string()
     };
-    assert!(agg("ac-ssil").starts_with("| ac-ssil | 2 | 4 | 0.825 |"), "{}", agg("ac-ssil"));
+    assert!(agg("ac-ssil").starts_with("| ac-ssil | 2 | 5 | 0.833 |"), "{}", agg("ac-ssil"));
     assert!(agg("base-ac").contains("| 0.917 (1 task) |"), "{}", agg("base-ac"));
     assert!(agg("base-ac").starts_with("| base-ac | 1 | 2 | 0.250 |"), "{}", agg("base-ac"));
+    assert!(agg("dex").starts_with("| dex | 1 | 1 | 1.000 | — |"), "{}", agg("dex"));
 
     // Every cell, with its settings; nothing pooled across folders or settings.
     for line in [
@@ -97,26 +124,33 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
         assert!(md.contains(line), "expected {line:?} in\n{md}");
     }
     assert!(md.contains("broken/s1: config.toml is not a config of this version"), "{md}");
-    for fig in ["curves-table1.svg", "fig4.svg", "fig5.svg"] {
+    for fig in ["curves-table1.svg", "fig4.svg", "fig5.svg", "cells.svg"] {
         let svg = std::fs::read_to_string(a.join(fig)).unwrap();
         assert!(svg.starts_with("<svg") && md.contains(&format!("]({fig})")), "{fig}");
     }
     let fig5 = std::fs::read_to_string(a.join("fig5.svg")).unwrap();
     assert!(fig5.contains("K = 10 (1)"), "the K panel names K = 10");
-    // One band per series, in panel order: (a) AC-SSIL; (b) K = 5 (AC-SSIL's Table I cell), then
-    // K = 10; (c) all demos (the same cell). That cell keeps AC-SSIL's colour in every panel;
-    // K = 10 takes the first colour left.
+    // A band (the 95% interval of the mean) for each series of two seeds or more, in panel
+    // order: (a) AC-SSIL; (b) K = 5 (AC-SSIL's Table I cell; K = 10 has one run, no band);
+    // (c) all demos (the same cell). That cell keeps AC-SSIL's colour in every panel; K = 10
+    // takes the first colour left.
     let bands: Vec<&str> = fig5
         .lines()
         .filter(|l| l.starts_with("<polygon opacity=\"0.15\""))
         .filter_map(|l| l.split("fill=\"").nth(1).and_then(|f| f.split('"').next()))
         .collect();
     let (ac_ssil, first) = ("#2CA02C", "#1F77B4");
-    assert_eq!(bands, [ac_ssil, ac_ssil, first, ac_ssil], "series colours in fig5.svg");
+    assert_eq!(bands, [ac_ssil, ac_ssil, ac_ssil], "bands in fig5.svg");
+    assert!(fig5.contains(&format!("stroke=\"{first}\"")), "K = 10's line takes the first free colour");
+    // Every cell has its curve in cells.svg, settings or not.
+    let all = std::fs::read_to_string(a.join("cells.svg")).unwrap();
+    for label in ["ac-ssil-none (1)", "ac-ssil-k10 (1)", "dex (settings 2) (1)", "ac-ssil (2)"] {
+        assert!(all.contains(label), "{label} in cells.svg");
+    }
 
     // The same runs give the same bytes.
     assert!(report(&[&runs], &b).status.success());
-    for f in ["report.md", "curves-table1.svg", "fig4.svg", "fig5.svg"] {
+    for f in ["report.md", "curves-table1.svg", "fig4.svg", "fig5.svg", "cells.svg"] {
         assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f}");
     }
 

@@ -149,6 +149,23 @@ fn an_interrupted_grid_continues_and_slurm_runs_the_same_grid() {
     let again = sweep(&smoke_grid(), &local, &[]);
     assert!(again.status.success() && text(&again).contains("every run is finished"), "{}", text(&again));
 
+    // A user's own grid (not the paper's protocol) still gets every cell's numbers and curves.
+    let report = root.join("report");
+    let o = Command::new(BIN).arg("report").arg(&local).arg("--out").arg(&report).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("No cell under the paper's protocol has a finished run"), "{md}");
+    for cell in ["needle-pick/base-ac", "needle-pick/ac-ssil", "peg-transfer/base-ac", "peg-transfer/ac-ssil"] {
+        let line = md
+            .lines()
+            .find(|l| l.starts_with(&format!("| {} |", local.join(cell).display())))
+            .unwrap_or_else(|| panic!("{cell} in {md}"));
+        assert!(line.contains("| 1, 2 | 2 |") && line.ends_with(" (2) |"), "two finished seeds, summarised: {line}");
+    }
+    let svg = std::fs::read_to_string(report.join("cells.svg")).unwrap();
+    assert!(md.contains("](cells.svg)") && svg.contains("needle-pick") && svg.contains("peg-transfer"), "{md}");
+    assert!(!report.join("curves-table1.svg").exists(), "no Table I cell, no Table I figure");
+
     // A folder that holds a run of other settings is refused, naming the difference.
     let clash = root.join("clash");
     std::fs::create_dir_all(clash.join("needle-pick/base-ac")).unwrap();
