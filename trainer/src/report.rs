@@ -181,7 +181,12 @@ fn read_run(dir: &Path) -> anyhow::Result<(Config, PathBuf, Run)> {
         .unwrap_or_default();
     let revision =
         run_json["git_revision"].as_str().map_or_else(|| "unknown".to_string(), |r| r.chars().take(7).collect());
-    let scene = run_json["scene_version"].as_u64().map_or_else(|| UNKNOWN_SCENE.to_string(), |v| v.to_string());
+    // The scene as of this build: a version that left the run's task as it was counts as the
+    // newer one (scenes.md's versions; a NeedleRegrasp run of version 3 is one of version 4).
+    let scene = run_json["scene_version"].as_u64().map_or_else(
+        || UNKNOWN_SCENE.to_string(),
+        |v| acssil_core::env::same_scene_until(config.task, v as u32).to_string(),
+    );
     let metrics = std::fs::read_to_string(dir.join("metrics.csv"))?;
     let mut lines = metrics.lines();
     let header: Vec<&str> = lines.next().context("metrics.csv is empty")?.split(',').collect();
@@ -271,12 +276,14 @@ fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
     Ok(cells)
 }
 
-/// The paper-protocol cell of a task and method with the most finished runs (ties: first label).
+/// The paper-protocol cell of a task and method on this build's scene with the most finished
+/// runs (ties: first label).
 fn table_cell(cells: &[Cell], task: Task, method: Method) -> Option<&Cell> {
+    let current = acssil_core::env::SCENE_VERSION.to_string();
     let mut best: Option<&Cell> = None;
-    for c in
-        cells.iter().filter(|c| c.task == task && c.method == method && c.is_paper_protocol() && !c.finals().is_empty())
-    {
+    for c in cells.iter().filter(|c| {
+        c.task == task && c.method == method && c.is_paper_protocol() && c.scene == current && !c.finals().is_empty()
+    }) {
         if best.is_none_or(|b| c.finals().len() > b.finals().len()) {
             best = Some(c);
         }
@@ -775,6 +782,12 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
     }
 
     let _ = writeln!(md, "## Every cell\n");
+    let _ = writeln!(
+        md,
+        "Scene: the run's scene version as this build reads it (a run of an older version that left its task as it \
+         was counts as the newer one: version 4 changed PegTransfer only); Table I holds version {} only.\n",
+        acssil_core::env::SCENE_VERSION
+    );
     let _ = writeln!(md, "| cell | method | replay.demos | scene | precision | settings (besides the defaults) | revisions | seeds | finished | final success |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
     for c in cells {

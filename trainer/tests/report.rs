@@ -50,6 +50,13 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
     run(&runs, "peg-transfer/ac-ssil", "peg-transfer", "ac-ssil", 2, "[ssil]\nknn = \"gemm\"\n", 0.85, true);
     run(&runs, "peg-transfer/ac-ssil-k10", "peg-transfer", "ac-ssil", 1, "[ssil]\nk_neighbours = 10\n", 0.6, true);
     run(&runs, "peg-transfer/base-ac", "peg-transfer", "base-ac", 1, "", 0.4, false);
+    // Scene versions: version 4 changed PegTransfer only, so a needle-pick run of version 3
+    // pools with version 4's, while a peg-transfer run of version 3 is its own cell, outside
+    // Table I (which holds this build's scene only).
+    let v3 = "{\"git_revision\": \"fedcba9876543210\", \"scene_version\": 3}";
+    std::fs::write(runs.join("needle-pick/ac-ssil/s3/run.json"), v3).unwrap();
+    run(&runs, "peg-transfer/dex", "peg-transfer", "dex", 1, "", 0.9, true);
+    std::fs::write(runs.join("peg-transfer/dex/s1/run.json"), v3).unwrap();
     std::fs::create_dir_all(runs.join("broken/s1")).unwrap();
     std::fs::write(runs.join("broken/s1/config.toml"), "seed = \"one\"").unwrap();
     std::fs::write(runs.join("broken/s1/metrics.csv"), HEADER).unwrap();
@@ -120,6 +127,8 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
         "needle-pick/dex (settings 2) | dex | recorded | 4 | f32 | ssil.k_neighbours = 7 |",
         "peg-transfer/ac-ssil-k10 | ac-ssil | recorded | 4 | f32 | ssil.k_neighbours = 10 |",
         "peg-transfer/base-ac | base-ac | recorded | 4 | f32 | — | 0123456 | 1 | 0 (in progress: s1 at 100000) | — |",
+        "needle-pick/ac-ssil | ac-ssil | recorded | 4 | f32 | — | 0123456, fedcba9 | 1, 2, 3 | 3 |",
+        "peg-transfer/dex | dex | recorded | 3 | f32 | — | fedcba9 | 1 | 1 | 0.90 (1) |",
     ] {
         assert!(md.contains(line), "expected {line:?} in\n{md}");
     }

@@ -33,6 +33,26 @@ pub use scene::{ObjectKind, Scene, TABLE_TOP};
 /// 4: PegTransfer's block hole closed at its corners to SurRoL's radius (a block over the goal
 /// peg could rest 6.4 mm real off it and fail); the other tasks' trajectories are unchanged.
 pub const SCENE_VERSION: u32 = 4;
+
+/// The versions above that changed each task's trajectories (1 is every task's first).
+const CHANGED_IN: [(Task, &[u32]); 4] = [
+    (Task::NeedlePick, &[1, 3]),
+    (Task::GauzeRetrieve, &[1, 2, 3]),
+    (Task::PegTransfer, &[1, 3, 4]),
+    (Task::NeedleRegrasp, &[1, 3]),
+];
+
+/// The newest scene version whose `task` is the one of `version`: a run recorded under a
+/// version that did not touch its task counts as a run of every later version up to the
+/// task's next change (a NeedleRegrasp run of version 3 is one of version 4). Versions past
+/// this build's are returned as they are.
+pub fn same_scene_until(task: Task, version: u32) -> u32 {
+    if version > SCENE_VERSION {
+        return version;
+    }
+    let changes = CHANGED_IN.iter().find(|(t, _)| *t == task).map_or(&[][..], |(_, c)| *c);
+    changes.iter().find(|&&c| c > version).map_or(SCENE_VERSION, |&next| next - 1)
+}
 /// Episode length (SurRoL's `max_episode_steps`).
 pub const MAX_STEPS: usize = 50;
 /// Goal size (a 3D position).
@@ -284,4 +304,34 @@ pub fn wrap_angle(a: f32) -> f32 {
         r += two_pi;
     }
     r - core::f32::consts::PI
+}
+
+#[cfg(test)]
+mod scene_version_tests {
+    use super::*;
+
+    #[test]
+    fn a_run_counts_for_every_version_until_its_task_changes() {
+        // Version 4 changed PegTransfer only.
+        assert_eq!(same_scene_until(Task::NeedleRegrasp, 3), 4);
+        assert_eq!(same_scene_until(Task::NeedleRegrasp, 4), 4);
+        assert_eq!(same_scene_until(Task::PegTransfer, 3), 3);
+        assert_eq!(same_scene_until(Task::PegTransfer, 4), 4);
+        // Version 2 changed GauzeRetrieve only; 3 every task.
+        assert_eq!(same_scene_until(Task::NeedlePick, 1), 2);
+        assert_eq!(same_scene_until(Task::GauzeRetrieve, 1), 1);
+        assert_eq!(same_scene_until(Task::GauzeRetrieve, 2), 2);
+        assert_eq!(same_scene_until(Task::NeedlePick, 9), 9);
+    }
+
+    #[test]
+    fn every_scene_version_names_the_tasks_it_changed() {
+        // A bump of SCENE_VERSION must say which tasks it changed, or old runs would count as new.
+        for v in 1..=SCENE_VERSION {
+            assert!(CHANGED_IN.iter().any(|(_, c)| c.contains(&v)), "version {v} changed no task in CHANGED_IN");
+        }
+        for task in Task::ALL {
+            assert!(CHANGED_IN.iter().any(|(t, c)| *t == task && c.first() == Some(&1)), "{task}");
+        }
+    }
 }
