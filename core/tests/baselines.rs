@@ -166,6 +166,49 @@ fn each_method_reads_only_what_its_guidance_allows() {
     }
 }
 
+/// Under `replay.demos = "inferred"` an action-based method takes the state-only view: its
+/// demo buffer holds zeros, no demo batch (nor CoL's or AWAC's pre-training) is drawn before
+/// the inverse-dynamics model writes its labels, and then its demo batches read those labels.
+#[test]
+fn inferred_action_methods_wait_for_their_labels() {
+    use acssil_core::config::{DemoReplay, Guidance};
+    let task = Task::NeedlePick;
+    let set = demo_set(task, 2);
+    let replay = acssil_core::learn::replay::Replay::from_demos(&set).unwrap();
+    let recorded = set.action.clone().unwrap();
+    for method in Method::ALL.into_iter().filter(|m| m.guidance() == Guidance::Actions) {
+        let mut cfg = small_config(task, method);
+        cfg.replay.demos = DemoReplay::Inferred;
+        (cfg.guidance.col_pretrain_steps, cfg.awac.offline_steps) = (2, 2);
+        let mut learner = Learner::new(&cfg, LearnerDemos::States(set.clone().into_state_only())).unwrap();
+        let (held, written) = learner.inferred_demo_actions().unwrap();
+        assert!(!written && held.len() == recorded.len() && held.iter().all(|&a| a == 0.0), "{method}");
+        let mut rng = Rng32::from_seed(1);
+        let err = match method {
+            Method::Col | Method::Awac => learner.before_first_update(&mut rng, 0).map(|_| ()),
+            _ => learner.update(&replay, &mut rng, 0, &|| 0.0).map(|_| ()),
+        }
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("has not labelled them yet"), "{method}: {err}");
+        let labels: Vec<f32> = recorded.iter().map(|a| 0.5 * a).collect();
+        assert!(learner
+            .write_inferred_demo_actions(|buffer| {
+                buffer.actions.copy_from_slice(&labels);
+                Ok(())
+            })
+            .unwrap());
+        assert_eq!(learner.inferred_demo_actions(), Some((labels.as_slice(), true)), "{method}");
+        learner.before_first_update(&mut rng, 0).unwrap();
+        learner.update(&replay, &mut rng, 0, &|| 0.0).unwrap();
+        // Under "recorded" the file's actions are the buffer's, and nothing is inferred.
+        let mut recorded_learner =
+            Learner::new(&small_config(task, method), LearnerDemos::for_method(method, set.clone()).unwrap()).unwrap();
+        assert_eq!(recorded_learner.inferred_demo_actions(), None);
+        assert!(!recorded_learner.write_inferred_demo_actions(|_| Ok(())).unwrap(), "{method}");
+    }
+}
+
 /// CoL's pre-training: behaviour cloning on demo batches brings the actor's actions at demo
 /// states close to the demonstrated ones, and the actor target starts from the cloned actor.
 #[test]

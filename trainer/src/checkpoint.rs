@@ -47,6 +47,10 @@ struct State {
     /// The inverse-dynamics model's normaliser, stream and step count (`inferred` runs).
     #[serde(default)]
     idm: Option<IdmState>,
+    /// An action-based method under `inferred`: whether the model has labelled its demo
+    /// buffer yet (the labels are the `learner.inferred_demo_actions` tensor).
+    #[serde(default)]
+    inferred_demo_actions_written: Option<bool>,
     metrics_rows: usize,
     /// The logging window in progress (absent in checkpoints from before it was kept).
     #[serde(default)]
@@ -91,6 +95,9 @@ pub fn save(path: &Path, t: &Trainer, progress: &Progress) -> anyhow::Result<()>
     for (name, v) in REPLAY_TENSORS.iter().zip([&r.obs, &r.ag, &r.g, &r.actions]) {
         named.push((name.to_string(), v.clone()));
     }
+    if let Some((actions, _)) = a.inferred_demo_actions() {
+        named.push((INFERRED_DEMO_ACTIONS.to_string(), actions.to_vec()));
+    }
     let state = State {
         env_steps: t.env_steps,
         episodes: t.episodes,
@@ -105,6 +112,7 @@ pub fn save(path: &Path, t: &Trainer, progress: &Progress) -> anyhow::Result<()>
         replay_pinned: r.pinned,
         replay_demo_slots: r.demo.clone(),
         idm: t.idm.as_ref().map(|m| m.state()),
+        inferred_demo_actions_written: a.inferred_demo_actions().map(|(_, written)| written),
         metrics_rows: progress.metrics_rows,
         window: progress.window.clone(),
     };
@@ -118,6 +126,9 @@ pub fn save(path: &Path, t: &Trainer, progress: &Progress) -> anyhow::Result<()>
     let bytes = write_f32_tensors(&tensors, &meta)?;
     crate::write_atomically(path, &bytes)
 }
+
+/// An action-based method's demo actions under `inferred` (the model's last labels).
+const INFERRED_DEMO_ACTIONS: &str = "learner.inferred_demo_actions";
 
 /// The replay buffer's arrays, stored beside the learner's parameters.
 const REPLAY_TENSORS: [&str; 4] = ["replay.obs", "replay.ag", "replay.g", "replay.actions"];
@@ -214,6 +225,14 @@ pub fn from_bytes(
     }
     let mut t = Trainer::new(&cfg, demos(&cfg)?)?;
     restore_params(&mut tensors, &t)?;
+    if let Some((fresh, _)) = t.learner.inferred_demo_actions() {
+        let len = fresh.len();
+        let actions = tensors.take(INFERRED_DEMO_ACTIONS, len, "the inferred demo actions")?;
+        let written = state
+            .inferred_demo_actions_written
+            .context("its state does not say whether the inferred demo actions are written")?;
+        t.learner.restore_inferred_demo_actions(actions, written)?;
+    }
     if let Some(extra) = tensors.left.first() {
         bail!("it holds tensor {extra}, which a {} run of this config does not have", cfg.method);
     }

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use acssil_core::config::DemoReplay;
-use acssil_core::learn::idm::{compare, jaw_dims, IdmReport};
+use acssil_core::learn::idm::{compare, compare_labels, jaw_dims, IdmReport};
 use anyhow::{bail, Context};
 use clap::Args;
 
@@ -23,26 +23,87 @@ pub struct IdmCheckArgs {
     json: bool,
 }
 
+/// What idm-check measured.
+struct Check {
+    task: acssil_core::env::Task,
+    env_steps: u64,
+    /// The model now, on every transition of the file.
+    model: IdmReport,
+    /// The labels the learner trains on now (the last relabelling), and where they are.
+    in_use: IdmReport,
+    in_use_source: &'static str,
+    /// (env step, mean absolute change of the demo labels) at each relabelling the run logged.
+    relabel_change: Vec<(u64, f64)>,
+}
+
 pub fn run(args: IdmCheckArgs) -> anyhow::Result<()> {
-    let (task, steps, r) = check(&args)?;
+    let c = check(&args)?;
     if args.json {
-        println!("{}", serde_json::json!({ "task": task.name(), "env_steps": steps, "report": r }));
+        println!(
+            "{}",
+            serde_json::json!({
+                "task": c.task.name(),
+                "env_steps": c.env_steps,
+                "report": c.model,
+                "labels_in_use": { "source": c.in_use_source, "report": c.in_use },
+                "relabel_change": c.relabel_change,
+            })
+        );
         return Ok(());
     }
-    println!("{task}, inverse-dynamics model at env step {steps}, {} demo transitions", r.transitions);
-    let jaws = jaw_dims(task);
-    for (i, (mae, rmse)) in r.mae.iter().zip(&r.rmse).enumerate() {
-        let what = if jaws.contains(&i) { " (jaw: against the recorded sign)" } else { "" };
-        println!("  action {i}: mean abs error {mae:.4}, rmse {rmse:.4}{what}");
-    }
+    let jaws = jaw_dims(c.task);
+    let print = |r: &IdmReport| {
+        for (i, (mae, rmse)) in r.mae.iter().zip(&r.rmse).enumerate() {
+            let what = if jaws.contains(&i) { " (jaw: against the recorded sign)" } else { "" };
+            println!("  action {i}: mean abs error {mae:.4}, rmse {rmse:.4}{what}");
+        }
+        println!(
+            "  jaw sign right: {:.4} of all steps, {:.4} of the {} steps where the recorded jaw changes sign",
+            r.jaw_sign_right, r.jaw_sign_right_at_changes, r.jaw_changes
+        );
+    };
     println!(
-        "  jaw sign right: {:.4} of all steps, {:.4} of the {} steps where the recorded jaw changes sign",
-        r.jaw_sign_right, r.jaw_sign_right_at_changes, r.jaw_changes
+        "{}, inverse-dynamics model at env step {}, {} demo transitions",
+        c.task, c.env_steps, c.model.transitions
     );
+    print(&c.model);
+    println!(
+        "the labels in use ({}, {} transitions), against the recorded actions:",
+        c.in_use_source, c.in_use.transitions
+    );
+    print(&c.in_use);
+    if let (Some(first), Some(last)) = (c.relabel_change.first(), c.relabel_change.last()) {
+        println!(
+            "  {} relabellings logged; mean change of the labels {:.4} at step {}, {:.4} at step {}",
+            c.relabel_change.len(),
+            first.1,
+            first.0,
+            last.1,
+            last.0
+        );
+    }
     Ok(())
 }
 
-fn check(args: &IdmCheckArgs) -> anyhow::Result<(acssil_core::env::Task, u64, IdmReport)> {
+/// idm.csv's (step, idm/relabel_change) where a window relabelled.
+fn relabel_changes(dir: &std::path::Path) -> anyhow::Result<Vec<(u64, f64)>> {
+    let path = dir.join("idm.csv");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let col = |name: &str| {
+        header.iter().position(|h| *h == name).with_context(|| format!("{} has no {name} column", path.display()))
+    };
+    let (step, change) = (col("step")?, col("idm/relabel_change")?);
+    Ok(lines
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((f.get(step)?.parse().ok()?, f.get(change)?.parse().ok()?))
+        })
+        .collect())
+}
+
+fn check(args: &IdmCheckArgs) -> anyhow::Result<Check> {
     let path = args.run.join(checkpoint::FILE);
     if !path.exists() {
         bail!("{} has no {}; is it a run folder?", args.run.display(), checkpoint::FILE);
@@ -74,5 +135,35 @@ fn check(args: &IdmCheckArgs) -> anyhow::Result<(acssil_core::env::Task, u64, Id
             args.demos.display()
         );
     }
-    Ok((task, trainer.env_steps, compare(idm, &set)?))
+    // The labels in use: an action-based method's own demo buffer, else the replay's demo
+    // episodes (stored first, in the file's order). Those must be this file's demos.
+    let o = task.obs_dim();
+    let demo_slots: Vec<usize> = (0..trainer.replay.size).filter(|&e| trainer.replay.is_demo(e)).collect();
+    if demo_slots.iter().enumerate().any(|(i, &e)| i != e) {
+        bail!("the run's buffer has replaced some of its demo episodes; their labels in use cannot be matched to the file");
+    }
+    for (i, &e) in demo_slots.iter().enumerate() {
+        let per = (acssil_core::env::MAX_STEPS + 1) * o;
+        if set.observation.get(i * per..(i + 1) * per) != Some(trainer.replay.episode_obs(e)) {
+            bail!("{} holds other demos than the run's (its episode {i} differs)", args.demos.display());
+        }
+    }
+    let (labels, source) = match trainer.learner.inferred_demo_actions() {
+        Some((labels, _)) => (labels.to_vec(), "the learner's demo buffer"),
+        None => {
+            let per = acssil_core::env::MAX_STEPS * task.act_dim();
+            (
+                demo_slots.iter().flat_map(|&e| trainer.replay.actions[e * per..(e + 1) * per].to_vec()).collect(),
+                "the replay buffer's demo episodes",
+            )
+        }
+    };
+    Ok(Check {
+        task,
+        env_steps: trainer.env_steps,
+        model: compare(idm, &set)?,
+        in_use: compare_labels(idm, &labels, &set)?,
+        in_use_source: source,
+        relabel_change: relabel_changes(&args.run)?,
+    })
 }

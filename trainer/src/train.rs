@@ -113,22 +113,11 @@ pub enum ReplayDemos {
 
 /// What a run reads of the demo file, in one read: what `replay.demos` stores, and the
 /// method's view (`LearnerDemos::for_method`). Under `none` and `inferred` a method that
-/// reads no action opens the file through the state-only type alone; `inferred` refuses a
-/// method that reads recorded actions.
+/// reads no action opens the file through the state-only type alone; under `inferred` so does
+/// an action-based method, whose demo actions are then the inverse-dynamics model's.
 pub fn run_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<(ReplayDemos, LearnerDemos)> {
     let guidance = cfg.method.guidance();
     match cfg.replay.demos {
-        DemoReplay::Inferred if guidance == Guidance::Actions => bail!(
-            "replay.demos = \"inferred\" is for methods that read no demo action ({}); {} reads the recorded actions: \
-             use replay.demos = \"recorded\"",
-            Method::ALL
-                .iter()
-                .filter(|m| m.guidance() != Guidance::Actions)
-                .map(|m| m.name())
-                .collect::<Vec<_>>()
-                .join(", "),
-            cfg.method
-        ),
         DemoReplay::Inferred => {
             let states = load_demos(cfg, path)?;
             let view =

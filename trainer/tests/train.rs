@@ -355,11 +355,12 @@ fn kept_demos_resume_exactly() {
     );
 }
 
-/// `replay.demos = "inferred"`, from the command line: a run resumes exactly with its
-/// inverse-dynamics model (metrics.csv, idm.csv and the policy as one run straight through);
-/// the demo file's actions are never read (a file whose actions are all NaN trains the very
-/// same run as the state-only file of the same demos); an action-based method is refused;
-/// `idm-check` reports on the model against recorded actions and refuses a state-only file.
+/// `replay.demos = "inferred"`, from the command line, for AC-SSIL and every action-based
+/// method (their demo actions are then the inverse-dynamics model's): a run resumes exactly
+/// with its model and the learner's labels (metrics.csv, idm.csv and the policy as one run
+/// straight through); the demo file's actions are never read (a file whose actions are all
+/// NaN trains the very same run as the state-only file of the same demos); `idm-check`
+/// reports on the model against recorded actions and refuses a state-only file.
 #[test]
 fn inferred_demos_resume_exactly_and_never_read_an_action() {
     let d = fresh_dir("inferred-demos");
@@ -394,45 +395,68 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
             "idm.updates_per_episode=2",
             "--set",
             "idm.relabel_every_episodes=3",
+            // CoL's BC pre-training and AWAC's offline phase, short: both read the labels.
+            "--set",
+            "guidance.col_pretrain_steps=20",
+            "--set",
+            "awac.offline_steps=20",
         ]
         .map(String::from)
         .to_vec()
     };
-    let run = |dir: &Path, steps: &str, file: &Path| {
+    let run = |dir: &Path, steps: &str, method: &str, file: &Path| {
         let args = extra(file);
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
-        let o = train_with(dir, steps, "ac-ssil", &args);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let o = train_with(dir, steps, method, &args);
+        assert!(o.status.success(), "{method}: {}", String::from_utf8_lossy(&o.stderr));
         o
     };
-    let a = fresh_dir("inferred-a");
-    let o = run(&a, "600", &without);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("replay.demos = inferred"));
     let idm_rows = |dir: &Path| std::fs::read_to_string(dir.join("idm.csv")).unwrap();
-    let rows = idm_rows(&a);
-    assert_eq!(rows.lines().count(), 1 + 6, "a row per logging window: {rows}");
-    let last: Vec<f64> = rows.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
-    assert!(last[2] > 0.0 && (0.0..=1.0).contains(&last[3]), "loss and jaw agreement: {rows}");
+    let policy = |dir: &Path| std::fs::read(dir.join("policy.safetensors")).unwrap();
+    let mut finals = Vec::new();
+    for method in ["ac-ssil", "dex", "col", "ddpgbc", "ac-bc", "awac"] {
+        let a = fresh_dir(&format!("inferred-{method}-a"));
+        let o = run(&a, "600", method, &without);
+        assert!(String::from_utf8_lossy(&o.stderr).contains("replay.demos = inferred"));
+        let rows = idm_rows(&a);
+        assert_eq!(rows.lines().count(), 1 + 6, "{method}: a row per logging window: {rows}");
+        let last: Vec<f64> = rows.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+        assert!(last[2] > 0.0 && (0.0..=1.0).contains(&last[3]), "{method}: loss and jaw agreement: {rows}");
 
-    let b = fresh_dir("inferred-nan");
-    run(&b, "600", &poisoned);
-    assert_eq!(metrics_without_clock(&a), metrics_without_clock(&b), "the NaN actions reached the run");
-    assert_eq!(rows, idm_rows(&b));
-    assert_eq!(
-        std::fs::read(a.join("policy.safetensors")).unwrap(),
-        std::fs::read(b.join("policy.safetensors")).unwrap()
-    );
+        let b = fresh_dir(&format!("inferred-{method}-nan"));
+        run(&b, "600", method, &poisoned);
+        assert_eq!(metrics_without_clock(&a), metrics_without_clock(&b), "{method}: the NaN actions reached the run");
+        assert_eq!(rows, idm_rows(&b), "{method}");
+        assert_eq!(policy(&a), policy(&b), "{method}");
 
-    let c = fresh_dir("inferred-c");
-    run(&c, "400", &without);
-    let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "resumed run diverged");
-    assert_eq!(rows, idm_rows(&c), "idm.csv of the resumed run");
-    assert_eq!(
-        std::fs::read(a.join("policy.safetensors")).unwrap(),
-        std::fs::read(c.join("policy.safetensors")).unwrap()
-    );
+        let c = fresh_dir(&format!("inferred-{method}-c"));
+        run(&c, "400", method, &without);
+        let o = acssil(&["train", "--resume", c.to_str().unwrap(), "--steps", "600"]);
+        assert!(o.status.success(), "{method}: {}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(metrics_without_clock(&a), metrics_without_clock(&c), "{method}: resumed run diverged");
+        assert_eq!(rows, idm_rows(&c), "{method}: idm.csv of the resumed run");
+        assert_eq!(policy(&a), policy(&c), "{method}: the resumed run's policy");
+        finals.push(policy(&a));
+        if method == "dex" {
+            // An action-based method's labels in use are its own demo buffer's.
+            let check =
+                acssil(&["idm-check", "--run", a.to_str().unwrap(), "--demos", with.to_str().unwrap(), "--json"]);
+            assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+            let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&check.stdout).trim()).unwrap();
+            assert_eq!(v["labels_in_use"]["source"], "the learner's demo buffer");
+            assert_eq!(v["labels_in_use"]["report"]["transitions"].as_u64(), Some(200));
+        }
+        if method != "ac-ssil" {
+            let _ = std::fs::remove_dir_all(&a);
+        }
+        let _ = std::fs::remove_dir_all(&b);
+        let _ = std::fs::remove_dir_all(&c);
+    }
+    // The methods differ (each reads the labels its own way).
+    for (i, p) in finals.iter().enumerate() {
+        assert!(finals[..i].iter().all(|q| q != p), "two methods trained the same policy");
+    }
+    let a = std::env::temp_dir().join(format!("acssil-test-{}-inferred-ac-ssil-a", std::process::id()));
 
     let check = acssil(&["idm-check", "--run", a.to_str().unwrap(), "--demos", with.to_str().unwrap(), "--json"]);
     assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
@@ -440,6 +464,11 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
     assert_eq!((v["env_steps"].as_u64(), v["report"]["transitions"].as_u64()), (Some(600), Some(200)));
     assert_eq!(v["report"]["mae"].as_array().unwrap().len(), 5);
     assert!(v["report"]["jaw_changes"].as_u64().unwrap() > 0, "the expert opens and closes its jaw");
+    // The labels the learner trained on last, and every relabelling idm.csv logged.
+    assert_eq!(v["labels_in_use"]["source"], "the replay buffer's demo episodes");
+    assert_eq!(v["labels_in_use"]["report"]["transitions"].as_u64(), Some(200));
+    let relabels = v["relabel_change"].as_array().unwrap();
+    assert!(!relabels.is_empty() && relabels.iter().all(|r| r[1].as_f64().unwrap() >= 0.0), "{relabels:?}");
 
     let refused = |args: &[&str], needle: &str| {
         let o = acssil(args);
@@ -453,10 +482,5 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
     refused(
         &["idm-check", "--run", recorded.to_str().unwrap(), "--demos", with.to_str().unwrap()],
         "needs an \"inferred\" run",
-    );
-    let e = fresh_dir("inferred-dex");
-    refused(
-        &["train", "--method", "dex", "--set", "replay.demos=\"inferred\"", "--out", e.to_str().unwrap()],
-        "dex reads the recorded actions: use replay.demos = \"recorded\"",
     );
 }

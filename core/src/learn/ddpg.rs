@@ -6,7 +6,7 @@
 
 use candle_core::{Device, Tensor, Var};
 
-use crate::config::{ActionDistance, Config, Guidance, Method, PenaltyPlacement, SsilMemory};
+use crate::config::{ActionDistance, Config, DemoReplay, Guidance, Method, PenaltyPlacement, SsilMemory};
 use crate::demos::LearnerDemos;
 use crate::env::{Task, GOAL_DIM};
 use crate::learn::error::{finite, LearnError, Result};
@@ -18,7 +18,7 @@ use crate::learn::losses::{
 use crate::learn::mlp::{Adam, Mlp};
 use crate::learn::norm::Normalizer;
 use crate::learn::policy::{Policy, PolicyInfo};
-use crate::learn::replay::{Batch, Episode, Replay, Sampler};
+use crate::learn::replay::{Batch, DemoLabels, Episode, Replay, Sampler};
 use crate::seed::{stream, Rng32, Stream};
 
 /// The action distance of the action-based baselines: the DEX code's ||a - b||² / A.
@@ -101,6 +101,8 @@ pub struct Ddpg {
     pub obs_norm: Normalizer,
     pub goal_norm: Normalizer,
     imitation: Imitation,
+    /// Where the demo buffer's actions come from (the action-based methods).
+    pub demo_labels: DemoLabels,
 }
 
 impl Ddpg {
@@ -110,10 +112,14 @@ impl Ddpg {
         if method.backbone() != crate::config::Backbone::Ddpg {
             return Err(LearnError::Config(format!("{method} is not a DDPG-backbone method")));
         }
+        // Under replay.demos = "inferred" an action-based method gets the state-only view: its
+        // demo actions are the inverse-dynamics model's, never the file's.
+        let inferred = cfg.replay.demos == DemoReplay::Inferred;
         match (method.guidance(), &demos) {
             (Guidance::None, _)
             | (Guidance::StateOnly, LearnerDemos::States(_))
             | (Guidance::Actions, LearnerDemos::Actions(_)) => {}
+            (Guidance::Actions, LearnerDemos::States(_)) if inferred => {}
             (_, LearnerDemos::None) => return Err(LearnError::NeedsDemos(method)),
             (Guidance::Actions, LearnerDemos::States(_)) => return Err(LearnError::DemoActionsNeeded(method)),
             (Guidance::StateOnly, LearnerDemos::Actions(_)) => {
@@ -147,6 +153,7 @@ impl Ddpg {
             cfg: cfg.clone(),
             device,
             imitation: Imitation::None,
+            demo_labels: DemoLabels::Recorded,
         };
         if !method.uses_demos() {
             return Ok(learner);
@@ -163,7 +170,18 @@ impl Ddpg {
             learner.update_normalizers(&Episode::from_demo_arrays(task, observation, achieved, desired, e), &mut rng);
         }
         let (obs_norm, goal_norm) = (&learner.obs_norm, &learner.goal_norm);
+        let action_based = |demos: Replay| match method {
+            Method::Ddpgbc => Imitation::DemoBatch { demos, q_filter: true },
+            Method::Col => Imitation::DemoBatch { demos, q_filter: false },
+            Method::AcBc => Imitation::ActorBc { demos },
+            Method::Dex => Imitation::Dex { demos },
+            _ => unreachable!("the action-based methods"),
+        };
         learner.imitation = match demos {
+            LearnerDemos::States(d) if method.guidance() == Guidance::Actions => {
+                learner.demo_labels = DemoLabels::Inferred { written: false };
+                action_based(Replay::from_demo_states(&d))
+            }
             LearnerDemos::States(d) => match method {
                 Method::ActorSsil | Method::AcSsil => Imitation::Ssil {
                     labels: SsilLabels::new(d, &cfg.ssil, obs_norm, goal_norm),
@@ -175,14 +193,7 @@ impl Ddpg {
                 _ => unreachable!("the state-only methods"),
             },
             LearnerDemos::Actions(set) => {
-                let demos = Replay::from_demos(&set).ok_or(LearnError::DemoActionsNeeded(method))?;
-                match method {
-                    Method::Ddpgbc => Imitation::DemoBatch { demos, q_filter: true },
-                    Method::Col => Imitation::DemoBatch { demos, q_filter: false },
-                    Method::AcBc => Imitation::ActorBc { demos },
-                    Method::Dex => Imitation::Dex { demos },
-                    _ => unreachable!("the action-based methods"),
-                }
+                action_based(Replay::from_demos(&set).ok_or(LearnError::DemoActionsNeeded(method))?)
             }
             LearnerDemos::None => unreachable!("checked above"),
         };
@@ -303,12 +314,28 @@ impl Ddpg {
         }
     }
 
+    /// The demo buffer of an action-based method.
+    pub fn demo_buffer(&self) -> Option<&Replay> {
+        match &self.imitation {
+            Imitation::DemoBatch { demos, .. } | Imitation::ActorBc { demos } | Imitation::Dex { demos } => Some(demos),
+            _ => None,
+        }
+    }
+
+    pub fn demo_buffer_mut(&mut self) -> Option<&mut Replay> {
+        match &mut self.imitation {
+            Imitation::DemoBatch { demos, .. } | Imitation::ActorBc { demos } | Imitation::Dex { demos } => Some(demos),
+            _ => None,
+        }
+    }
+
     /// A minibatch of the demo buffer (the action-based methods).
     fn demo_batch(&self, sampler: Sampler, rng: &mut Rng32) -> Result<Batch> {
         let demos = match &self.imitation {
             Imitation::DemoBatch { demos, .. } | Imitation::ActorBc { demos } | Imitation::Dex { demos } => demos,
             _ => return Err(LearnError::Config(format!("{} has no demo buffer", self.cfg.method))),
         };
+        self.demo_labels.check_written(self.cfg.method)?;
         Ok(demos.sample_with(sampler, self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, rng))
     }
 

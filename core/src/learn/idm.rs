@@ -181,13 +181,25 @@ impl InverseDynamics {
     /// Writes f's actions into every demo slot of `replay`; returns how many were labelled
     /// and the mean absolute change of their actions.
     pub fn label_demos(&self, replay: &mut Replay) -> Result<(usize, f32)> {
-        let o = self.task.obs_dim();
         let slots: Vec<usize> = (0..replay.size).filter(|&e| replay.is_demo(e)).collect();
+        self.label_slots(replay, &slots)
+    }
+
+    /// Labels every episode of `buffer` (an action-based learner's demo buffer, all demos).
+    pub fn label_all(&self, buffer: &mut Replay) -> Result<(usize, f32)> {
+        let slots: Vec<usize> = (0..buffer.size).collect();
+        self.label_slots(buffer, &slots)
+    }
+
+    /// Writes the model's labels into the actions of `slots`; returns how many episodes and
+    /// the mean absolute change of their actions.
+    fn label_slots(&self, replay: &mut Replay, slots: &[usize]) -> Result<(usize, f32)> {
+        let o = self.task.obs_dim();
         if slots.is_empty() {
             return Ok((0, 0.0));
         }
         let (mut obs, mut next) = (Vec::with_capacity(slots.len() * T * o), Vec::with_capacity(slots.len() * T * o));
-        for &e in &slots {
+        for &e in slots {
             push_transitions(replay.episode_obs(e), o, &mut obs, &mut next);
         }
         let labels = self.predict(&obs, &next)?;
@@ -269,15 +281,36 @@ pub fn compare(idm: &InverseDynamics, set: &DemoSet) -> Result<IdmReport> {
     if set.task != task {
         return Err(LearnError::DemoTask { expected: task, found: set.task });
     }
-    let recorded = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
-    let (o, a) = (task.obs_dim(), task.act_dim());
+    let o = task.obs_dim();
     let (mut obs, mut next) = (vec![], vec![]);
     for e in 0..set.episodes {
         push_transitions(&set.observation[e * (T + 1) * o..(e + 1) * (T + 1) * o], o, &mut obs, &mut next);
     }
     let predicted = idm.predict(&obs, &next)?;
+    compare_labels(idm, &predicted, set)
+}
+
+/// `compare` for labels already written (the ones a learner trained on): `labels` holds the
+/// first `labels.len() / (T·A)` episodes of `set`, in the model's action space.
+pub fn compare_labels(idm: &InverseDynamics, labels: &[f32], set: &DemoSet) -> Result<IdmReport> {
+    let task = idm.task;
+    let a = task.act_dim();
+    let episodes = labels.len() / (T * a);
+    if set.task != task {
+        return Err(LearnError::DemoTask { expected: task, found: set.task });
+    }
+    if labels.len() != episodes * T * a || episodes > set.episodes {
+        return Err(LearnError::Config(format!(
+            "{} labels are not whole episodes of the {} in the demo file",
+            labels.len(),
+            set.episodes
+        )));
+    }
+    let recorded = set.action.as_ref().ok_or(LearnError::DemoActionsMissing)?;
+    let recorded = &recorded[..episodes * T * a];
+    let predicted = labels;
     let target = idm.targets(recorded);
-    let n = set.episodes * T;
+    let n = episodes * T;
     let (mut abs, mut sq) = (vec![0.0f64; a], vec![0.0f64; a]);
     for (p, r) in predicted.chunks_exact(a).zip(target.chunks_exact(a)) {
         for i in 0..a {
@@ -288,7 +321,7 @@ pub fn compare(idm: &InverseDynamics, set: &DemoSet) -> Result<IdmReport> {
     }
     let (mut at_changes, mut changes) = (0usize, 0usize);
     let jaws = jaw_dims(task);
-    for e in 0..set.episodes {
+    for e in 0..episodes {
         for t in 1..T {
             for &j in &jaws {
                 let (now, before) = (recorded[(e * T + t) * a + j], recorded[(e * T + t - 1) * a + j]);
@@ -303,7 +336,7 @@ pub fn compare(idm: &InverseDynamics, set: &DemoSet) -> Result<IdmReport> {
         transitions: n,
         mae: abs.iter().map(|s| (s / n.max(1) as f64) as f32).collect(),
         rmse: sq.iter().map(|s| (s / n.max(1) as f64).sqrt() as f32).collect(),
-        jaw_sign_right: jaw_agreement(task, &predicted, &target),
+        jaw_sign_right: jaw_agreement(task, predicted, &target),
         jaw_sign_right_at_changes: at_changes as f32 / changes.max(1) as f32,
         jaw_changes: changes,
     })

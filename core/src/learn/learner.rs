@@ -10,7 +10,7 @@ use crate::learn::error::Result;
 use crate::learn::mlp::Adam;
 use crate::learn::norm::Normalizer;
 use crate::learn::policy::Policy;
-use crate::learn::replay::{Episode, Replay};
+use crate::learn::replay::{DemoLabels, Episode, Replay};
 use crate::learn::sac::{explore_squashed, Sac};
 use crate::seed::Rng32;
 
@@ -157,6 +157,62 @@ impl Learner {
             Learner::Ddpg(l) => Some(l),
             Learner::Sac(_) => None,
         }
+    }
+
+    fn demo_labels_mut(&mut self) -> &mut DemoLabels {
+        match self {
+            Learner::Ddpg(l) => &mut l.demo_labels,
+            Learner::Sac(l) => &mut l.demo_labels,
+        }
+    }
+
+    fn demo_buffer_mut(&mut self) -> Option<&mut Replay> {
+        match self {
+            Learner::Ddpg(l) => l.demo_buffer_mut(),
+            Learner::Sac(l) => l.demo_buffer_mut(),
+        }
+    }
+
+    /// `replay.demos = "inferred"`, an action-based method: `label` writes the demo buffer's
+    /// actions (the inverse-dynamics model's labels), and from then on demo batches may be
+    /// drawn. Returns whether there was such a buffer.
+    pub fn write_inferred_demo_actions(&mut self, label: impl FnOnce(&mut Replay) -> Result<()>) -> Result<bool> {
+        if !matches!(*self.demo_labels_mut(), DemoLabels::Inferred { .. }) {
+            return Ok(false);
+        }
+        let Some(buffer) = self.demo_buffer_mut() else { return Ok(false) };
+        label(buffer)?;
+        *self.demo_labels_mut() = DemoLabels::Inferred { written: true };
+        Ok(true)
+    }
+
+    /// The inferred demo actions in use and whether they are written yet (what a checkpoint
+    /// stores); None where the demo actions are the file's or there are none.
+    pub fn inferred_demo_actions(&self) -> Option<(&[f32], bool)> {
+        let (labels, buffer) = match self {
+            Learner::Ddpg(l) => (l.demo_labels, l.demo_buffer()),
+            Learner::Sac(l) => (l.demo_labels, l.demo_buffer()),
+        };
+        let DemoLabels::Inferred { written } = labels else { return None };
+        buffer.map(|b| (b.actions.as_slice(), written))
+    }
+
+    /// Restores what `inferred_demo_actions` gave.
+    pub fn restore_inferred_demo_actions(&mut self, actions: Vec<f32>, written: bool) -> Result<()> {
+        if !matches!(*self.demo_labels_mut(), DemoLabels::Inferred { .. }) {
+            return Err(crate::learn::error::LearnError::Config("this learner's demo actions are not inferred".into()));
+        }
+        let buffer = self.demo_buffer_mut().expect("an inferred demo buffer");
+        if actions.len() != buffer.actions.len() {
+            return Err(crate::learn::error::LearnError::Config(format!(
+                "{} inferred demo actions for a demo buffer of {}",
+                actions.len(),
+                buffer.actions.len()
+            )));
+        }
+        buffer.actions = actions;
+        *self.demo_labels_mut() = DemoLabels::Inferred { written };
+        Ok(())
     }
 
     pub fn before_first_update(&mut self, rng: &mut Rng32, env_step: u64) -> Result<Option<f32>> {

@@ -410,3 +410,25 @@ mod tests {
         assert!(full.pin(1).unwrap_err().contains("raise replay.capacity"));
     }
 }
+
+/// Where an action-based method's demo buffer gets its actions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DemoLabels {
+    /// The demo file's recorded actions (or no demo buffer with actions at all).
+    Recorded,
+    /// `replay.demos = "inferred"`: the inverse-dynamics model's labels, written before the
+    /// first gradient iteration (`written` from then on) and re-written on its schedule.
+    Inferred { written: bool },
+}
+
+impl DemoLabels {
+    /// Refuses a demo batch before the model has labelled the demos: zeros are no actions.
+    pub fn check_written(self, method: crate::config::Method) -> Result<(), crate::learn::error::LearnError> {
+        match self {
+            DemoLabels::Inferred { written: false } => Err(crate::learn::error::LearnError::Config(format!(
+                "{method}'s demo actions are inferred, and the inverse-dynamics model has not labelled them yet"
+            ))),
+            _ => Ok(()),
+        }
+    }
+}

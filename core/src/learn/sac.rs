@@ -5,7 +5,7 @@
 
 use candle_core::{Device, Tensor, Var};
 
-use crate::config::{Config, Method};
+use crate::config::{Config, DemoReplay, Method};
 use crate::demos::LearnerDemos;
 use crate::env::{Task, GOAL_DIM};
 use crate::learn::ddpg::{BatchTensors, UpdateStats};
@@ -14,7 +14,7 @@ use crate::learn::losses::{amp_style_reward, awac_weights, squashed_log_prob, LO
 use crate::learn::mlp::{Adam, Mlp};
 use crate::learn::norm::Normalizer;
 use crate::learn::policy::{Policy, PolicyInfo};
-use crate::learn::replay::{Episode, Replay, Sampler};
+use crate::learn::replay::{DemoLabels, Episode, Replay, Sampler};
 use crate::seed::{stream, Rng32, Stream};
 
 /// What the SAC backbone adds per method.
@@ -45,15 +45,25 @@ pub struct Sac {
     pub obs_norm: Normalizer,
     pub goal_norm: Normalizer,
     method: SacMethod,
+    /// Where AWAC's demo buffer gets its actions.
+    pub demo_labels: DemoLabels,
 }
 
 impl Sac {
     pub fn new(cfg: &Config, demos: LearnerDemos) -> Result<Sac> {
         let task = cfg.task;
         // AWAC reads the demo actions; AMP only the demo states (`Method::guidance`).
+        let inferred = cfg.replay.demos == DemoReplay::Inferred;
+        let mut demo_labels = DemoLabels::Recorded;
         let (demo_buffer, states) = match (cfg.method, demos) {
             (Method::Awac, LearnerDemos::Actions(set)) => {
                 (Replay::from_demos(&set).ok_or(LearnError::DemoActionsNeeded(cfg.method))?, set.into_state_only())
+            }
+            // Under replay.demos = "inferred", the offline phase waits for the
+            // inverse-dynamics model's labels (written before the first update).
+            (Method::Awac, LearnerDemos::States(d)) if inferred => {
+                demo_labels = DemoLabels::Inferred { written: false };
+                (Replay::from_demo_states(&d), d)
             }
             (Method::Amp, LearnerDemos::States(d)) => (Replay::from_demo_states(&d), d),
             (_, LearnerDemos::None) => return Err(LearnError::NeedsDemos(cfg.method)),
@@ -103,6 +113,7 @@ impl Sac {
             cfg: cfg.clone(),
             device,
             method,
+            demo_labels,
         };
         // The demo states enter the normalisers once, as in the DDPG backbone.
         let mut rng = stream(cfg.seed, Stream::Demos);
@@ -223,12 +234,28 @@ impl Sac {
     /// (`awac.offline_steps` iterations on demo batches). Returns the last critic loss.
     pub fn before_first_update(&mut self, rng: &mut Rng32, env_step: u64) -> Result<Option<f32>> {
         let SacMethod::Awac { demos } = &self.method else { return Ok(None) };
+        self.demo_labels.check_written(self.cfg.method)?;
         let demos = demos.clone();
         let mut last = None;
         for _ in 0..self.cfg.awac.offline_steps {
             last = Some(self.update(&demos, rng, env_step)?.critic_loss);
         }
         Ok(last)
+    }
+
+    /// AWAC's demo buffer (its offline phase's data).
+    pub fn demo_buffer(&self) -> Option<&Replay> {
+        match &self.method {
+            SacMethod::Awac { demos } => Some(demos),
+            SacMethod::Amp { .. } => None,
+        }
+    }
+
+    pub fn demo_buffer_mut(&mut self) -> Option<&mut Replay> {
+        match &mut self.method {
+            SacMethod::Awac { demos } => Some(demos),
+            SacMethod::Amp { .. } => None,
+        }
     }
 
     /// What runs once per episode before its gradient iterations: AMP's discriminator steps.

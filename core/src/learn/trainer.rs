@@ -218,11 +218,15 @@ impl Trainer {
         self.episodes += 1;
         let t1 = now();
         out.rollout_seconds = t1 - t0;
+        // The inverse-dynamics model labels the demos first, so that a method's pre-training
+        // (CoL's BC, AWAC's offline phase) reads its labels under "inferred".
+        if !seed_phase {
+            self.infer_demo_actions(first_update, &mut out)?;
+        }
         if first_update {
             self.learner.before_first_update(&mut self.streams.replay, self.env_steps)?;
         }
         if !seed_phase {
-            self.infer_demo_actions(first_update, &mut out)?;
             self.learner.before_updates(&self.replay, &mut self.streams.replay, self.env_steps)?;
             let n = self.cfg().train.updates_per_episode;
             let mut sum = UpdateStats::default();
@@ -267,6 +271,8 @@ impl Trainer {
         if relabel {
             let (labelled, change) = idm.label_demos(&mut self.replay)?;
             out.relabel_change = (labelled > 0).then_some(change);
+            // An action-based method's own demo buffer (all the demos) gets the same labels.
+            self.learner.write_inferred_demo_actions(|buffer| idm.label_all(buffer).map(|_| ()))?;
         }
         Ok(())
     }
