@@ -13,16 +13,17 @@ cargo build --release -q -p acssil-trainer
 out=$(mktemp)
 # Each of ours beside the DEX code's method it is, or (no public code) the nearest one: the
 # SSIL methods and AC-STD beside DEX (DDPG plus k-NN guidance), AC-BC beside DDPGBC. The k-NN
-# methods run with the default k-d tree and again with the gemm search.
+# methods run with the default search (auto: gemm for the learner's batches) and again with
+# the k-d tree alone.
 pairs="base-ac:ddpg ddpgbc:ddpgbc col:col dex:dex awac:awac amp:amp ac-bc:ddpgbc
-  actor-ssil:dex ac-ssil:dex ac-std:dex actor-ssil+gemm:dex ac-ssil+gemm:dex ac-std+gemm:dex"
+  actor-ssil:dex ac-ssil:dex ac-std:dex actor-ssil+kd-tree:dex ac-ssil+kd-tree:dex ac-std+kd-tree:dex"
 for round in $(seq "${ROUNDS:-3}"); do
   for threads in ${THREADS:-1}; do
     cores=0-$((threads - 1))
     for pair in $pairs; do
       method=${pair%%:*} ref=${pair#*:} knn=()
-      [ "${method%+gemm}" != "$method" ] && knn=(--set 'ssil.knn="gemm"')
-      RAYON_NUM_THREADS=$threads taskset -c "$cores" "$bin" bench update --json --method "${method%+gemm}" \
+      [ "${method%+kd-tree}" != "$method" ] && knn=(--set 'ssil.knn="kd-tree"')
+      RAYON_NUM_THREADS=$threads taskset -c "$cores" "$bin" bench update --json --method "${method%+kd-tree}" \
         "${knn[@]}" | grep '"update"' | sed "s/}\$/,\"round\":$round,\"counterpart\":\"$ref\"}/" >> "$out"
       OMP_NUM_THREADS=$threads taskset -c "$cores" "$py" bench/torch_update.py "$threads" "$ref" \
         | sed "s/}\$/, \"round\": $round, \"for\": \"$method\"}/" >> "$out"

@@ -31,6 +31,8 @@ run() {
 }
 
 run fmt cargo fmt --all --check
+# Every relative link and #anchor of README.md, docs/ and results/README.md resolves.
+run links python3 tests/links.py
 run clippy cargo clippy --workspace --all-targets -- -D warnings
 run native cargo test --workspace
 # The Python package, built by maturin and installed, then Gymnasium's checker and the rest.

@@ -3,8 +3,6 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::learn::knn::KnnBackend;
-
 /// Which learner: each method is an option of its backbone, decided once at construction.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -215,6 +213,23 @@ impl PenaltyPlacement {
     }
 }
 
+/// Which exact k-NN search answers queries (`learn::knn::Matcher`); all give the same
+/// neighbours, ties included, so the choice changes speed only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KnnBackend {
+    /// kiddo's k-d tree.
+    KdTree,
+    /// Every key, one query at a time: the reference the tests hold the others to.
+    BruteForce,
+    /// Exhaustive, batched: one matrix product gives every query-key distance, the best
+    /// K + 3 are re-ranked with exact differences.
+    Gemm,
+    /// The fastest for the call's shape, measured by `acssil bench update`: a batch of
+    /// queries (the learner's 128) by `Gemm`, a single query (the playground's) by the k-d tree.
+    Auto,
+}
+
 /// State-only imitation (paper eq. 7-9).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -226,7 +241,8 @@ pub struct SsilConfig {
     #[serde(rename = "match")]
     pub match_space: MatchSpace,
     pub distance: ActionDistance,
-    /// Search: k-d tree (kiddo) or brute force.
+    /// Search: `auto` (the default: the batched gemm search for the learner's batches, the
+    /// k-d tree for single queries), or one of them for everything.
     pub knn: KnnBackend,
     /// Critic targets with the SSIL term are clamped to [-critic_clip, 0].
     pub critic_clip: f32,
@@ -243,7 +259,7 @@ impl Default for SsilConfig {
             ssil_weight: 5.0,
             match_space: MatchSpace::ObsGoal,
             distance: ActionDistance::SquaredMean,
-            knn: KnnBackend::KdTree,
+            knn: KnnBackend::Auto,
             critic_clip: 500.0,
             memory: SsilMemory::Demos,
             penalty: PenaltyPlacement::Discounted,
@@ -600,6 +616,23 @@ fn non_finite_key(value: &serde_json::Value, prefix: &str) -> Option<String> {
     }
 }
 
+/// Settings that choose how, not what, is computed: the k-NN search (every backend is exact,
+/// the same neighbours ties included). Runs that differ only in these are runs of one setting.
+pub const HOW_ONLY_KEYS: [&str; 1] = ["ssil.knn"];
+
+/// `cfg` with every `HOW_ONLY_KEYS` setting at its default: two configs that train the same
+/// thing map to the same value.
+pub fn without_how_only(cfg: &Config) -> Config {
+    let mut c = cfg.clone();
+    c.ssil.knn = SsilConfig::default().knn;
+    c
+}
+
+/// `first_difference` apart from `HOW_ONLY_KEYS`: where two configs would train different things.
+pub fn first_substantive_difference(a: &Config, b: &Config) -> Option<(String, String, String)> {
+    first_difference(&without_how_only(a), &without_how_only(b))
+}
+
 /// The first key (dotted, in order) where two configs differ, with both values as JSON.
 pub fn first_difference(a: &Config, b: &Config) -> Option<(String, String, String)> {
     fn walk(a: &serde_json::Value, b: &serde_json::Value, prefix: &str) -> Option<(String, String, String)> {
@@ -617,4 +650,26 @@ pub fn first_difference(a: &Config, b: &Config) -> Option<(String, String, Strin
         }
     }
     walk(&serde_json::to_value(a).ok()?, &serde_json::to_value(b).ok()?, "")
+}
+
+#[cfg(test)]
+mod how_only_tests {
+    use super::*;
+
+    #[test]
+    fn how_only_settings_are_no_difference_and_others_are() {
+        let mut tree = Config::default();
+        tree.ssil.knn = KnnBackend::KdTree;
+        let (key, held, wanted) = first_difference(&tree, &Config::default()).unwrap();
+        assert!(HOW_ONLY_KEYS.contains(&key.as_str()), "{key}");
+        assert_eq!((held.as_str(), wanted.as_str()), ("\"kd-tree\"", "\"auto\""));
+        assert_eq!(first_substantive_difference(&tree, &Config::default()), None);
+        assert_eq!(without_how_only(&tree), without_how_only(&Config::default()));
+        let mut k10 = tree.clone();
+        k10.ssil.k_neighbours = 10;
+        assert_eq!(
+            first_substantive_difference(&k10, &Config::default()).map(|d| d.0).as_deref(),
+            Some("ssil.k_neighbours")
+        );
+    }
 }

@@ -104,7 +104,7 @@ fn the_two_readings_of_eq_7_worked_numbers() {
     let query = [0.4, 0.0];
     // Which neighbours: (0, 0) at 0.4 and (1, 0) at 0.6 (the others at 2.04 and 4.31), by
     // every search the demos memory may use.
-    for backend in [KnnBackend::KdTree, KnnBackend::BruteForce, KnnBackend::Gemm] {
+    for backend in [KnnBackend::KdTree, KnnBackend::BruteForce, KnnBackend::Gemm, KnnBackend::Auto] {
         let nn = Matcher::new(keys.to_vec(), 2, backend).nearest_batch(&query, 2);
         assert_eq!(nn[0].iter().map(|p| p.1).collect::<Vec<_>>(), [0, 1], "{backend:?}");
     }

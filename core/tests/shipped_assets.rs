@@ -13,7 +13,7 @@ fn shipped_demos_load_and_are_reproducible() {
         let demos = load_state_demos(&bytes, task).unwrap();
         assert_eq!(demos.episodes, 100);
         let fresh = to_bytes(&collect(task, 100, 0, true, &mut |_, _| {}).unwrap()).unwrap();
-        assert!(fresh == bytes, "{path} is stale: regenerate it (README, 'Demos')");
+        assert!(fresh == bytes, "{path} is stale: regenerate it (docs/demos.md)");
     }
 }
 

@@ -183,14 +183,21 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
             std::hint::black_box(gemm.nearest_batch(queries, 5));
         }
         let gemm_ms = t0.elapsed().as_secs_f64() * 1e3 / 20.0;
+        // One query at a time (the playground's shape): the batched search on batches of one.
+        let gemm_single_ms = time(&|q| gemm.nearest_batch(q, 5).pop().unwrap_or_default()) / 128.0;
+        let tree_single_ms = tree_ms / 128.0;
         let line = serde_json::json!({
             "bench": "knn", "task": args.task.name(), "queries": name, "keys": matcher.len(), "batch": 128, "k": 5,
             "kd_tree_ms": tree_ms, "brute_force_ms": brute_ms, "gemm_ms": gemm_ms, "speedup": brute_ms / tree_ms,
+            "kd_tree_single_ms": tree_single_ms, "gemm_single_ms": gemm_single_ms,
         });
         if args.json {
             println!("{line}")
         } else {
-            println!("k-NN per batch ({name}): kd-tree {tree_ms:.3} ms, brute force {brute_ms:.3} ms")
+            println!(
+                "k-NN ({name}): per batch of 128, kd-tree {tree_ms:.3} ms, brute force {brute_ms:.3} ms, gemm {gemm_ms:.3} ms; \
+                 per single query, kd-tree {tree_single_ms:.4} ms, gemm {gemm_single_ms:.4} ms"
+            )
         }
     }
     Ok(())

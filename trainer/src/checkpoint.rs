@@ -15,7 +15,7 @@ use anyhow::{bail, Context};
 use safetensors::SafeTensors;
 use std::collections::BTreeSet;
 
-use crate::train::Window;
+use crate::metrics::Window;
 use serde::{Deserialize, Serialize};
 
 pub const FORMAT: &str = "acssil-checkpoint";

@@ -7,6 +7,7 @@ pub mod checkpoint;
 pub mod demos;
 pub mod eval;
 pub mod idm_check;
+pub mod metrics;
 pub mod report;
 pub mod sweep;
 pub mod train;

@@ -39,8 +39,7 @@ const TABLE_I: [(Method, [(f64, f64); 4]); 6] = [
 /// Base AC's values the paper's text gives (Sect. IV-C): PegTransfer 0.81, NeedleRegrasp 0.02.
 const BASE_AC_PAPER: [Option<f64>; 4] = [None, None, Some(0.81), Some(0.02)];
 
-/// Settings that choose how, not what, is computed: the k-NN search (both are exact).
-const HOW_ONLY: [&str; 1] = ["ssil.knn"];
+use acssil_core::config::HOW_ONLY_KEYS as HOW_ONLY;
 
 /// The scene version of a run from before run.json recorded it.
 const UNKNOWN_SCENE: &str = "—";
@@ -240,7 +239,9 @@ fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
     let mut known_scenes: BTreeMap<(PathBuf, String), std::collections::BTreeSet<String>> = BTreeMap::new();
     let mut keyed = Vec::new();
     for (config, folder, run) in runs {
-        let fingerprint = toml::to_string(&Config { seed: 0, ..config.clone() })?;
+        // How-only settings (the k-NN search: every backend is exact) do not split a cell.
+        let fingerprint =
+            toml::to_string(&acssil_core::config::without_how_only(&Config { seed: 0, ..config.clone() }))?;
         if run.scene != UNKNOWN_SCENE {
             known_scenes.entry((folder.clone(), fingerprint.clone())).or_default().insert(run.scene.clone());
         }

@@ -290,7 +290,8 @@ pub fn run_state(cell: &Cell) -> anyhow::Result<RunState> {
         // no difference.
         let held: Config = toml::from_str(&text)
             .with_context(|| format!("{} is not a run config of this version", config.display()))?;
-        if let Some((key, held, wanted)) = acssil_core::config::first_difference(&held, &cell.config) {
+        // A run that differs only in how it searches (ssil.knn) is this cell's run.
+        if let Some((key, held, wanted)) = acssil_core::config::first_substantive_difference(&held, &cell.config) {
             bail!(
                 "{} holds a run with other settings than the grid's ({key}: {held} in the folder vs {wanted} in the grid); move it away or give the grid another out",
                 dir.display()

@@ -8,15 +8,14 @@ use std::time::Instant;
 use acssil_core::config::{Config, DemoReplay, Guidance, Method, RETIRED_DEMO_TRANSITIONS};
 use acssil_core::demos::{DemoSet, LearnerDemos, StateDemos};
 use acssil_core::env::Task;
-use acssil_core::learn::ddpg::UpdateStats;
 use acssil_core::learn::eval::evaluate;
-use acssil_core::learn::idm::IdmStats;
-use acssil_core::learn::trainer::{EpisodeOutcome, Trainer};
+use acssil_core::learn::trainer::Trainer;
 use anyhow::{bail, Context};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::checkpoint;
+use crate::metrics::{Window, HEADER, IDM_HEADER};
 
 #[derive(Args, Default)]
 pub struct TrainArgs {
@@ -212,81 +211,6 @@ pub fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
     Ok(cfg)
 }
 
-const HEADER: &str = "step,episode,kind,train/success_rate,eval/success_rate,eval/return,train/critic_loss,train/actor_loss,train/q_mean,train/ssil_distance,perf/knn_ms,perf/env_steps_per_s,perf/update_steps_per_s";
-
-/// `replay.demos = "inferred"` runs: the inverse-dynamics model per logging window, beside
-/// metrics.csv (whose columns stay those of every other run).
-const IDM_HEADER: &str = "step,episode,idm/loss,idm/jaw_sign_agreement,idm/relabel_change";
-
-/// Sums over one logging window of episodes; a checkpoint holds the one in progress.
-#[derive(Clone, Default, serde::Serialize, serde::Deserialize)]
-pub struct Window {
-    episodes: u64,
-    successes: u64,
-    updated: u64,
-    stats: UpdateStats,
-    updates: u64,
-    rollout_s: f64,
-    update_s: f64,
-    idm_episodes: u64,
-    idm: IdmStats,
-    relabels: u64,
-    relabel_change: f32,
-}
-
-impl Window {
-    fn add(&mut self, o: &EpisodeOutcome) {
-        self.episodes += 1;
-        if let Some(s) = o.idm {
-            self.idm_episodes += 1;
-            self.idm.loss += s.loss;
-            self.idm.jaw_sign_agreement += s.jaw_sign_agreement;
-        }
-        if let Some(c) = o.relabel_change {
-            self.relabels += 1;
-            self.relabel_change += c;
-        }
-        self.successes += o.success as u64;
-        self.rollout_s += o.rollout_seconds;
-        self.update_s += o.update_seconds;
-        if let Some(s) = o.update {
-            self.updated += 1;
-            self.updates += o.updates as u64;
-            self.stats.critic_loss += s.critic_loss;
-            self.stats.actor_loss += s.actor_loss;
-            self.stats.q_mean += s.q_mean;
-            self.stats.ssil_distance += s.ssil_distance;
-            self.stats.knn_seconds += s.knn_seconds;
-        }
-    }
-
-    fn idm_row(&self, step: u64, episode: u64) -> String {
-        let mean = |v: f32, n: u64| if n == 0 { String::new() } else { format!("{}", v / n as f32) };
-        format!(
-            "{step},{episode},{},{},{}",
-            mean(self.idm.loss, self.idm_episodes),
-            mean(self.idm.jaw_sign_agreement, self.idm_episodes),
-            mean(self.relabel_change, self.relabels)
-        )
-    }
-
-    fn row(&self, step: u64, episode: u64) -> String {
-        let n = self.updated.max(1) as f32;
-        let mean = |v: f32| if self.updated == 0 { String::new() } else { format!("{}", v / n) };
-        format!(
-            "{step},{episode},train,{},,,{},{},{},{},{:.4},{:.1},{:.1}",
-            self.successes as f64 / self.episodes.max(1) as f64,
-            mean(self.stats.critic_loss),
-            mean(self.stats.actor_loss),
-            mean(self.stats.q_mean),
-            mean(self.stats.ssil_distance),
-            self.stats.knn_seconds * 1e3 / self.updates.max(1) as f64,
-            (self.episodes * 50) as f64 / self.rollout_s.max(1e-9),
-            self.updates as f64 / self.update_s.max(1e-9),
-        )
-    }
-}
-
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let (dir, mut trainer, progress) = match &args.resume {
         Some(dir) => {
@@ -398,12 +322,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                     writeln!(log, "{}", window.idm_row(step, trainer.episodes)).context("writing idm.csv")?;
                 }
                 let rate = (step - started_at) as f64 / clock().max(1e-9);
-                let msg = format!(
-                    "{:.0} steps/s, train success {:.2}, eval {}",
-                    rate,
-                    window.successes as f64 / window.episodes.max(1) as f64,
-                    last_eval
-                );
+                let msg =
+                    format!("{:.0} steps/s, train success {:.2}, eval {}", rate, window.success_rate(), last_eval);
                 bar.set_message(msg.clone());
                 if !tty {
                     eprintln!("{} step {step}/{}: {msg}", bar.prefix(), cfg.train.steps);

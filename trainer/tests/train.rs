@@ -86,6 +86,25 @@ fn same_seed_same_metrics_and_exact_resume() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
 }
 
+/// The default k-NN search (`auto`: the batched gemm search for the learner's batches) trains
+/// the very run `ssil.knn = "gemm"` does, so committed gemm runs are runs of the default.
+#[test]
+fn the_default_search_trains_the_gemm_run_bit_for_bit() {
+    for method in ["ac-ssil", "ac-std"] {
+        let (auto, gemm) = (fresh_dir(&format!("knn-auto-{method}")), fresh_dir(&format!("knn-gemm-{method}")));
+        assert!(train(&auto, "600", method).status.success());
+        assert!(train_with(&gemm, "600", method, &["--set", "ssil.knn=\"gemm\""]).status.success());
+        assert_eq!(metrics_without_clock(&auto), metrics_without_clock(&gemm), "{method}");
+        assert_eq!(
+            std::fs::read(auto.join("policy.safetensors")).unwrap(),
+            std::fs::read(gemm.join("policy.safetensors")).unwrap(),
+            "{method}"
+        );
+        let config = std::fs::read_to_string(auto.join("config.toml")).unwrap();
+        assert!(config.contains("knn = \"auto\""), "{config}");
+    }
+}
+
 #[test]
 fn exported_policy_reads_the_same_in_python() {
     let d = fresh_dir("py");

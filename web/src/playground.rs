@@ -397,7 +397,7 @@ impl Playground {
             }
         };
         let (keys, dim) = demo_keys(d, (&om, &os), (&gm, &gs), MatchSpace::ObsGoal);
-        let matcher = Matcher::new(keys, dim, KnnBackend::KdTree);
+        let matcher = Matcher::new(keys, dim, KnnBackend::Auto);
         self.index = Some(DemoIndex { space, matcher, obs_mean: om, obs_std: os, goal_mean: gm, goal_std: gs });
     }
 

@@ -8,7 +8,7 @@ use super::gripper::Psm;
 use super::{pybullet_euler, GoalObs};
 
 /// Rapier sub-steps per env step (SurRoL runs 48 of 1/240 s). Chosen by measuring speed and
-/// the experts' success together; see the README.
+/// the experts' success together; see docs/scenes.md.
 pub const SUBSTEPS: usize = 4;
 /// Simulated time per env step, as SurRoL's `step(0.2)`.
 pub const STEP_SECONDS: f32 = 0.2;
@@ -182,7 +182,7 @@ impl Scene {
 
     /// SurRoL's activation rule: an arm commanded closed whose two fingers both touch the
     /// object takes the (single) weld slot. Departure: SurRoL also waits for a short friction
-    /// lift before welding; we weld on two-finger contact (see the README).
+    /// lift before welding; we weld on two-finger contact (see docs/scenes.md).
     fn grasp(&mut self) {
         if self.weld.is_some() {
             return;

@@ -8,7 +8,6 @@
 use std::num::NonZero;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
-use serde::{Deserialize, Serialize};
 
 /// The keys of the demo-state search in a normalised input space (ac-ssil.md): per state,
 /// [norm_o(o_E), norm_g(g_E)], or norm_o(o_E) alone for `MatchSpace::Obs`. Returns the flat
@@ -34,16 +33,7 @@ pub fn demo_keys(
     (keys, dim)
 }
 
-/// Which search answers queries.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum KnnBackend {
-    KdTree,
-    BruteForce,
-    /// Exhaustive, batched: one matrix product gives every query-key distance, the best
-    /// K + 3 are re-ranked with exact differences.
-    Gemm,
-}
+pub use crate::config::KnnBackend;
 
 macro_rules! trees {
     ($($name:ident = $d:literal),*) => {
@@ -91,13 +81,14 @@ pub struct Matcher {
 
 impl Matcher {
     /// Builds over `keys` (flat, `dim` per row). A k-d tree where `backend` asks for one and
-    /// the dimension has a tree type; brute force otherwise.
+    /// the dimension has a tree type (single queries); the keys as a matrix where it asks for
+    /// the batched search (`nearest_batch`); brute force otherwise.
     pub fn new(keys: Vec<f32>, dim: usize, backend: KnnBackend) -> Matcher {
         let tree = match backend {
-            KnnBackend::KdTree => Tree::build(&keys, dim),
+            KnnBackend::KdTree | KnnBackend::Auto => Tree::build(&keys, dim),
             _ => None,
         };
-        let gemm = (backend == KnnBackend::Gemm && !keys.is_empty())
+        let gemm = (matches!(backend, KnnBackend::Gemm | KnnBackend::Auto) && !keys.is_empty())
             .then(|| {
                 let t =
                     candle_core::Tensor::from_slice(&keys, (keys.len() / dim, dim), &candle_core::Device::Cpu).ok()?;
@@ -241,6 +232,24 @@ mod tests {
                     assert!((a.0 - b.0).abs() <= 1e-4 * b.0.max(1.0), "dim {dim}: {tree:?} vs {brute:?}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn auto_answers_single_queries_by_the_tree_and_batches_by_gemm() {
+        let dim = 22;
+        let mut rng = Rng32::from_seed(6);
+        let keys: Vec<f32> = (0..2000 * dim).map(|_| rng.normal()).collect();
+        let auto = Matcher::new(keys.clone(), dim, KnnBackend::Auto);
+        let (tree, gemm) =
+            (Matcher::new(keys.clone(), dim, KnnBackend::KdTree), Matcher::new(keys, dim, KnnBackend::Gemm));
+        assert!(auto.uses_tree() && auto.gemm.is_some());
+        let queries: Vec<f32> = (0..32 * dim).map(|_| rng.normal()).collect();
+        assert_eq!(auto.nearest_batch(&queries, 5), gemm.nearest_batch(&queries, 5));
+        for q in queries.chunks_exact(dim) {
+            assert_eq!(auto.nearest(q, 5), tree.nearest(q, 5));
+            let ids = |v: Vec<(f32, usize)>| v.into_iter().map(|p| p.1).collect::<Vec<_>>();
+            assert_eq!(ids(auto.nearest(q, 5)), ids(auto.brute_force(q, 5)), "the same neighbours either way");
         }
     }
 

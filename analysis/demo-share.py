@@ -4,7 +4,7 @@ replay buffer: each demo episode is looked for, by its recorded actions, among t
 checkpoint's replay episodes. Once the buffer is full, new episodes replace random slots
 (the DEX code's rule), so demos are lost too.
 
-usage: python3 scripts/demo-share.py RUN_DIR DEMO_FILE
+usage: python3 analysis/demo-share.py RUN_DIR DEMO_FILE
 """
 import sys
 

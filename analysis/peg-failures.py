@@ -5,7 +5,7 @@ some step) and then settled off it at the end. The last class found scene versio
 block hole: a block dropped over the goal peg rested up to 6.4 mm real from it, beyond the
 5 mm success radius (issue 9, hypothesis 4).
 
-usage: python3 scripts/peg-failures.py TRACE.jsonl
+usage: python3 analysis/peg-failures.py TRACE.jsonl
 """
 import json
 import math

@@ -3,7 +3,7 @@
 checkpoint or an exported policy: the diagnostic that found the missing table (an object
 that fell for ever took the std of object z from about 0.03 to 51).
 
-usage: python3 scripts/norm-stats.py RUN_DIR_OR_FILE...
+usage: python3 analysis/norm-stats.py RUN_DIR_OR_FILE...
 """
 import json
 import math

@@ -4,7 +4,7 @@ needle was dropped (its centre of mass fell 0.1 below where it started, i.e. ont
 and whether PSM1 opened before PSM2 had closed on it. Diagnoses hypothesis 2 of issue 9
 (exploration noise flipping PSM1's small jaw output).
 
-usage: python3 scripts/drops.py TRACE.jsonl
+usage: python3 analysis/drops.py TRACE.jsonl
 """
 import json
 import sys

@@ -4,8 +4,8 @@
 # copies the folder to DST and resumes the copy with --keep-demos on one core. SRC goes on
 # as it was, so the two runs differ in that option alone.
 #
-# usage: scripts/branch-keep-demos.sh CORE SRC STEP DST
-#   e.g. scripts/branch-keep-demos.sh 0 runs/needle-regrasp/ac-ssil-recorded/s3 90000 runs/needle-regrasp/ac-ssil-recorded-keep/s3
+# usage: analysis/branch-keep-demos.sh CORE SRC STEP DST
+#   e.g. analysis/branch-keep-demos.sh 0 runs/needle-regrasp/ac-ssil-recorded/s3 90000 runs/needle-regrasp/ac-ssil-recorded-keep/s3
 # ACSSIL (default target/release/acssil) names the binary; WAIT_PID, a process to wait for
 # after the copy and before the resumed run starts (the one holding the core).
 set -euo pipefail
