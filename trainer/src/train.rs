@@ -75,7 +75,7 @@ impl TrainArgs {
 
 /// The shipped demos for the config's task, or the given file (refusing files for other
 /// tasks), cut to `train.demo_episodes`.
-pub fn load_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<StateDemos> {
+fn load_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<StateDemos> {
     let (path, bytes) = read_demo_file(cfg.task, path)?;
     let demos = acssil_core::io::demos::load_state_demos(&bytes, cfg.task)
         .with_context(|| format!("demos {}", path.display()))?;
@@ -214,12 +214,14 @@ pub fn resolve_config(args: &TrainArgs) -> anyhow::Result<Config> {
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let (dir, mut trainer, progress) = match &args.resume {
         Some(dir) => {
-            let Resumed { run, demos_path, mut trainer, progress } = resume_folder(dir)?;
+            let Resumed { run, stored, mut trainer, progress } = resume_folder(dir)?;
             if let Some(s) = args.steps {
                 trainer.learner.cfg_mut().train.steps = s;
             }
             if args.keep_demos && !trainer.cfg().replay.keep_demos {
-                let set = load_demos_with_actions(trainer.cfg(), demos_path.as_deref())?;
+                let ReplayDemos::Recorded(set) = stored else {
+                    bail!(acssil_core::config::KEEP_DEMOS_NEEDS_RECORDED);
+                };
                 trainer.keep_demos_from_now(&set)?;
                 let mut run = run.clone();
                 run["keep_demos_from_step"] = trainer.env_steps.into();
@@ -455,7 +457,14 @@ fn resume_folder(dir: &Path) -> anyhow::Result<Resumed> {
         );
     }
     let demos_path = run["demos"].as_str().map(PathBuf::from);
-    let (trainer, progress) = checkpoint::load(&ckpt, |cfg| Ok(run_demos(cfg, demos_path.as_deref())?.1))?;
+    // One read of the demo file: the learner's view, and what the replay stores (kept for
+    // `--keep-demos`).
+    let mut stored = ReplayDemos::None;
+    let (trainer, progress) = checkpoint::load(&ckpt, |cfg| {
+        let (replay, view) = run_demos(cfg, demos_path.as_deref())?;
+        stored = replay;
+        Ok(view)
+    })?;
     // `--resume --steps` and `--keep-demos` change these two; anything else is another run.
     let mut expected = folder_cfg;
     expected.train.steps = trainer.cfg().train.steps;
@@ -466,14 +475,14 @@ fn resume_folder(dir: &Path) -> anyhow::Result<Resumed> {
             ckpt.display()
         );
     }
-    Ok(Resumed { run, demos_path, trainer, progress })
+    Ok(Resumed { run, stored, trainer, progress })
 }
 
-/// A run folder read back by `resume_folder`: its run.json, the demo file it names (None:
-/// the shipped demos), and the trainer at its checkpoint.
+/// A run folder read back by `resume_folder`: its run.json, what `replay.demos` stores of
+/// the demo file it names, and the trainer at its checkpoint.
 struct Resumed {
     run: serde_json::Value,
-    demos_path: Option<PathBuf>,
+    stored: ReplayDemos,
     trainer: Trainer,
     progress: checkpoint::Progress,
 }
