@@ -462,14 +462,8 @@ fn sign_verdict(interval: Option<(f64, f64)>, above: &str, below: &str, neither:
 /// The paper's claims, each with ours and a verdict from the intervals (rows of a table).
 fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
     let finals = |t: Task, m: Method| table_cell(cells, t, m).map(Cell::finals).unwrap_or_default();
-    let summary = |t: Task, m: Method| {
-        let v = finals(t, m);
-        if v.is_empty() {
-            "not run".to_string()
-        } else {
-            fmt_summary(&v, mean_interval(&v, &format!("claim {t} {m}")))
-        }
-    };
+    // The same text and interval as the cell's Table I entry.
+    let summary = |t: Task, m: Method| table_cell(cells, t, m).map_or_else(|| "not run".to_string(), cell_summary);
     let too_few = "not resolved: needs 2 or more finished runs on each side";
     let mut rows = Vec::new();
     for (task, paper) in [(Task::PegTransfer, "0.81 → 0.94"), (Task::NeedleRegrasp, "0.02 → 0.83")] {
