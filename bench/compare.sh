@@ -4,7 +4,8 @@
 # default ~/.venvs/torch/bin/python); never part of the tests. Each method is timed next to
 # its counterpart, ROUNDS times (default 3), and the fastest of each is kept: this machine's
 # speed drifts by tens of percent within minutes, which pairs close in time and minima ride
-# out. THREADS (default 1) picks the thread counts, e.g. THREADS="1 2".
+# out. THREADS (default 1) picks the thread counts, e.g. THREADS="1 2"; FIRST_CORE (default 0)
+# the first core they pin to; PAIRS a subset of the pairs below, e.g. PAIRS="ac-ssil:dex dex:dex".
 set -euo pipefail
 cd "$(dirname "$0")/.."
 py=${TORCH_PY:-$HOME/.venvs/torch/bin/python}
@@ -15,11 +16,12 @@ out=$(mktemp)
 # SSIL methods and AC-STD beside DEX (DDPG plus k-NN guidance), AC-BC beside DDPGBC. The k-NN
 # methods run with the default search (auto: gemm for the learner's batches) and again with
 # the k-d tree alone.
-pairs="base-ac:ddpg ddpgbc:ddpgbc col:col dex:dex awac:awac amp:amp ac-bc:ddpgbc
-  actor-ssil:dex ac-ssil:dex ac-std:dex actor-ssil+kd-tree:dex ac-ssil+kd-tree:dex ac-std+kd-tree:dex"
+pairs=${PAIRS:-"base-ac:ddpg ddpgbc:ddpgbc col:col dex:dex awac:awac amp:amp ac-bc:ddpgbc
+  actor-ssil:dex ac-ssil:dex ac-std:dex actor-ssil+kd-tree:dex ac-ssil+kd-tree:dex ac-std+kd-tree:dex"}
 for round in $(seq "${ROUNDS:-3}"); do
   for threads in ${THREADS:-1}; do
-    cores=0-$((threads - 1))
+    first=${FIRST_CORE:-0}
+    cores=$first-$((first + threads - 1))
     for pair in $pairs; do
       method=${pair%%:*} ref=${pair#*:} knn=()
       [ "${method%+kd-tree}" != "$method" ] && knn=(--set 'ssil.knn="kd-tree"')

@@ -45,10 +45,12 @@ run python python3 tests/python/test_gym.py "${CARGO_TARGET_DIR:-target}/debug/a
 run python-surrol python3 tests/python/test_surrol.py "${CARGO_TARGET_DIR:-target}/debug/acssil"
 # A bounded libFuzzer run of every loader's harness (scripts/fuzz.sh SECONDS for longer).
 run fuzz bash scripts/fuzz.sh 5
-# Debug info only bloats the wasm test module (and slows wasm-bindgen); both wasm steps use
-# the same settings so the second reuses the first's build of core.
+# Debug info only bloats the wasm test module (and slows wasm-bindgen); every wasm step uses
+# the same settings so that they share one build. Core builds for wasm32 together with the
+# playground: built alone, core resolves wasm-bindgen, bytemuck and hashbrown with fewer
+# features than the playground's tree, and every crate above them would be built twice.
 export CARGO_PROFILE_DEV_DEBUG=false
-run wasm-build cargo build -p acssil-core --target wasm32-unknown-unknown
+run wasm-build cargo build -p acssil-core -p acssil-web --target wasm32-unknown-unknown
 CHROMEDRIVER=${CHROMEDRIVER:-/usr/bin/chromedriver} \
   run browser cargo test -p acssil-web --target wasm32-unknown-unknown
 # The page runs the unoptimised build (dependencies optimised), which shares the browser

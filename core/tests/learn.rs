@@ -314,3 +314,49 @@ fn kept_demos_survive_a_full_buffer() {
     let err = t.store_demo_transitions(&set).err().unwrap();
     assert!(err.to_string().contains("raise replay.capacity"), "{err}");
 }
+
+/// Every search finds the same neighbours on every task's demo keys, in the normalised space
+/// the learner keys them in, ties included: a copy of some demo states puts two keys at
+/// distance 0 from a query, and the nearer index wins, as brute force orders them.
+#[test]
+fn every_search_finds_the_same_neighbours_on_every_tasks_keys() {
+    use acssil_core::learn::knn::demo_keys;
+    for task in Task::ALL {
+        let demos = collect(task, 12, 3, false, &mut |_, _| {}).unwrap().into_state_only();
+        let stats = |rows: Vec<&[f32]>| {
+            let (n, d) = (rows.len() as f32, rows[0].len());
+            let mean: Vec<f32> = (0..d).map(|i| rows.iter().map(|r| r[i]).sum::<f32>() / n).collect();
+            let std = (0..d)
+                .map(|i| (rows.iter().map(|r| (r[i] - mean[i]).powi(2)).sum::<f32>() / n).sqrt().max(1e-2))
+                .collect::<Vec<f32>>();
+            (mean, std)
+        };
+        let states = || (0..12).flat_map(|e| (0..=MAX_STEPS).map(move |t| (e, t)));
+        let (om, os) = stats(states().map(|(e, t)| demos.observation(e, t)).collect());
+        let (gm, gs) = stats(states().map(|(e, t)| demos.desired_goal(e, t)).collect());
+        for space in [MatchSpace::ObsGoal, MatchSpace::Obs] {
+            let (mut keys, dim) = demo_keys(&demos, (&om, &os), (&gm, &gs), space);
+            let copied: Vec<f32> = keys[40 * dim..60 * dim].to_vec();
+            keys.extend(copied);
+            let mut rng = Rng32::from_seed(task as u64);
+            let mut queries = vec![];
+            for i in 0..60 {
+                let key = &keys[(i * 11 % 600) * dim..][..dim];
+                let noise = [0.0, 0.01, 0.3][i % 3];
+                queries.extend(key.iter().map(|v| v + noise * rng.normal()));
+            }
+            queries.extend((0..10 * dim).map(|_| 3.0 * rng.normal()));
+            let matchers = [KnnBackend::BruteForce, KnnBackend::Gemm, KnnBackend::KdTree, KnnBackend::Auto]
+                .map(|backend| (backend, Matcher::new(keys.clone(), dim, backend)));
+            let ids = |v: &[(f32, usize)]| v.iter().map(|p| p.1).collect::<Vec<_>>();
+            for (qi, q) in queries.chunks_exact(dim).enumerate() {
+                let want = matchers[0].1.brute_force(q, 5);
+                for (backend, m) in &matchers {
+                    let batch = &m.nearest_batch(q, 5)[0];
+                    assert_eq!(ids(batch), ids(&want), "{task:?} {space:?} query {qi}, {backend:?} batched");
+                    assert_eq!(ids(&m.nearest(q, 5)), ids(&want), "{task:?} {space:?} query {qi}, {backend:?} single");
+                }
+            }
+        }
+    }
+}

@@ -64,6 +64,22 @@ macro_rules! trees {
                     })*
                 }
             }
+
+            /// Every key within squared distance `radius` of `q` (inclusive), in no order.
+            fn within(&self, q: &[f32], radius: f32) -> Vec<usize> {
+                match self {
+                    $(Tree::$name(t) => {
+                        let q: &[f32; $d] = q.try_into().expect("query of dim");
+                        t.query(q)
+                            .within::<SquaredEuclidean<f32>>(radius)
+                            .unsorted()
+                            .execute()
+                            .into_iter()
+                            .map(|r| r.item as usize)
+                            .collect()
+                    })*
+                }
+            }
         }
     };
 }
@@ -75,8 +91,11 @@ pub struct Matcher {
     dim: usize,
     keys: Vec<f32>,
     tree: Option<Tree>,
-    /// Keys as a [N, D] tensor and their squared norms, for the batched search.
-    gemm: Option<(candle_core::Tensor, Vec<f32>)>,
+    /// The batched search's keys as [N, D + 1] rows [-2 k, |k|²]: a product with query rows
+    /// [q, 1] is |k|² - 2 q·k, the squared distance less the query's own |q|², which ranks
+    /// the keys as the distance does, straight out of the gemm with no pass of its own.
+    /// Beside them the largest |k|², which bounds the product's rounding error.
+    gemm: Option<(candle_core::Tensor, f32)>,
 }
 
 impl Matcher {
@@ -90,10 +109,19 @@ impl Matcher {
         };
         let gemm = (matches!(backend, KnnBackend::Gemm | KnnBackend::Auto) && !keys.is_empty())
             .then(|| {
-                let t =
-                    candle_core::Tensor::from_slice(&keys, (keys.len() / dim, dim), &candle_core::Device::Cpu).ok()?;
-                let norms = keys.chunks_exact(dim).map(|k| k.iter().map(|v| v * v).sum()).collect();
-                Some((t, norms))
+                let norms: Vec<f32> = keys.chunks_exact(dim).map(|k| k.iter().map(|v| v * v).sum()).collect();
+                let largest = norms.iter().fold(0f32, |m, &n| m.max(n));
+                // Non-finite keys have no error bound: those matchers search exhaustively.
+                if !largest.is_finite() {
+                    return None;
+                }
+                let rows: Vec<f32> = keys
+                    .chunks_exact(dim)
+                    .zip(&norms)
+                    .flat_map(|(k, &n)| k.iter().map(|v| -2.0 * v).chain([n]))
+                    .collect();
+                let t = candle_core::Tensor::from_vec(rows, (keys.len() / dim, dim + 1), &candle_core::Device::Cpu);
+                Some((t.ok()?, largest))
             })
             .flatten();
         Matcher { dim, keys, tree, gemm }
@@ -101,62 +129,76 @@ impl Matcher {
 
     /// The k nearest keys of every query row (flat, `dim` per row), nearest first.
     pub fn nearest_batch(&self, queries: &[f32], k: usize) -> Vec<Vec<(f32, usize)>> {
-        let Some((keys, norms)) = &self.gemm else {
+        let Some((keys, largest_norm)) = &self.gemm else {
             return queries.chunks_exact(self.dim).map(|q| self.nearest(q, k)).collect();
         };
-        let b = queries.len() / self.dim;
-        let exhaustive = || queries.chunks_exact(self.dim).map(|q| self.brute_force(q, k)).collect();
-        let scores =
-            candle_core::Tensor::from_slice(queries, (b, self.dim), keys.device()).and_then(|q| q.matmul(&keys.t()?));
-        let Ok(scores) = scores else { return exhaustive() };
-        // Read the product where it lies rather than copying its b x keys floats out.
-        let (storage, layout) = scores.storage_and_layout();
-        let (candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)), Some((start, end))) =
-            (&*storage, layout.contiguous_offsets())
-        else {
-            return exhaustive();
-        };
-        let scores = &v[start..end];
-        let shortlist = (k + 3).min(self.len());
-        if shortlist == 0 {
-            return vec![vec![]; b];
+        let k = k.min(self.len());
+        if k == 0 {
+            return vec![vec![]; queries.len() / self.dim];
         }
-        let mut distances = vec![0f32; self.len()];
-        queries
-            .chunks_exact(self.dim)
-            .zip(scores.chunks_exact(self.len()))
-            .map(|(q, row)| {
-                let qn: f32 = q.iter().map(|v| v * v).sum();
-                // |q|² + |k|² - 2 q·k for every key (a loop the compiler vectorises), then the
-                // shortlist, kept sorted, from blocks whose minimum beats its worst entry.
-                distances.iter_mut().zip(row.iter().zip(norms)).for_each(|(d, (s, n))| *d = qn + n - 2.0 * s);
-                let mut approx: Vec<(f32, usize)> = Vec::with_capacity(shortlist + 1);
-                const BLOCK: usize = 32;
-                for (block_index, block) in distances.chunks(BLOCK).enumerate() {
-                    if approx.len() == shortlist {
-                        let least = block.iter().fold(f32::INFINITY, |m, &d| if d < m { d } else { m });
-                        // Skips a block whose nearest is no nearer than the shortlist's farthest (or is NaN).
-                        if least.partial_cmp(&approx[shortlist - 1].0) != Some(std::cmp::Ordering::Less) {
-                            continue;
-                        }
-                    }
-                    for (j, &d) in block.iter().enumerate() {
-                        if approx.len() < shortlist || d < approx[shortlist - 1].0 {
-                            let at = approx.partition_point(|a| a.0 <= d);
-                            approx.insert(at, (d, block_index * BLOCK + j));
-                            approx.truncate(shortlist);
-                        }
+        // A learner's batch per product: fewer rows re-pack the keys once per product (AC-STD
+        // measured 1.6x slower at 16), more only grow the scores the selection reads.
+        const QUERIES_PER_PRODUCT: usize = 128;
+        let mut found = Vec::with_capacity(queries.len() / self.dim);
+        for chunk in queries.chunks(QUERIES_PER_PRODUCT * self.dim) {
+            let b = chunk.len() / self.dim;
+            let augmented: Vec<f32> =
+                chunk.chunks_exact(self.dim).flat_map(|q| q.iter().copied().chain([1.0])).collect();
+            let scores = candle_core::Tensor::from_vec(augmented, (b, self.dim + 1), keys.device())
+                .and_then(|q| q.matmul(&keys.t()?));
+            let Ok(scores) = scores else {
+                found.extend(chunk.chunks_exact(self.dim).map(|q| self.brute_force(q, k)));
+                continue;
+            };
+            // Read the product where it lies rather than copying its floats out.
+            let (storage, layout) = scores.storage_and_layout();
+            let (candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)), Some((start, end))) =
+                (&*storage, layout.contiguous_offsets())
+            else {
+                found.extend(chunk.chunks_exact(self.dim).map(|q| self.brute_force(q, k)));
+                continue;
+            };
+            for (q, row) in chunk.chunks_exact(self.dim).zip(v[start..end].chunks_exact(self.len())) {
+                found.push(self.select(q, row, k, *largest_norm));
+            }
+        }
+        found
+    }
+
+    /// The exact k nearest to `q` from its gemm scores `row` (|k|² - 2 q·k per key).
+    fn select(&self, q: &[f32], row: &[f32], k: usize, largest_norm: f32) -> Vec<(f32, usize)> {
+        // (6d + 4) ε (max |k|² + |q|²) bounds, to first order, how far a score and the
+        // reference's own sum (`distance`) may each stray from the true distance: every key of
+        // the exact k scores within that slack of the k-th best score, so keeping those (often
+        // just k; many where demo states nearly repeat) and re-measuring them is exact,
+        // near-ties and ties included.
+        let slack = (6 * self.dim + 4) as f32 * f32::EPSILON * (largest_norm + q.iter().map(|v| v * v).sum::<f32>());
+        if !slack.is_finite() {
+            return self.brute_force(q, k);
+        }
+        // Kept sorted; a block whose least score is beyond the cut is skipped whole.
+        let mut kept: Vec<(f32, usize)> = Vec::with_capacity(2 * k);
+        const BLOCK: usize = 32;
+        for (block_index, block) in row.chunks(BLOCK).enumerate() {
+            if kept.len() >= k && !(block_min(block) <= kept[k - 1].0 + slack) {
+                continue;
+            }
+            for (j, &d) in block.iter().enumerate() {
+                if kept.len() < k || d <= kept[k - 1].0 + slack {
+                    let at = kept.partition_point(|a| a.0 <= d);
+                    kept.insert(at, (d, block_index * BLOCK + j));
+                    if kept.len() > k {
+                        let cut = kept[k - 1].0 + slack;
+                        let within = kept.partition_point(|a| a.0 <= cut);
+                        kept.truncate(within.max(k));
                     }
                 }
-                let mut exact: Vec<(f32, usize)> = approx
-                    .iter()
-                    .map(|&(_, i)| (self.key(i).iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum(), i))
-                    .collect();
-                exact.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                exact.truncate(k);
-                exact
-            })
-            .collect()
+            }
+        }
+        let mut exact: Vec<(f32, usize)> = kept.iter().map(|&(_, i)| (self.distance(q, i), i)).collect();
+        exact.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        exact.truncate(k);
+        exact
     }
 
     pub fn len(&self) -> usize {
@@ -175,20 +217,29 @@ impl Matcher {
     pub fn nearest(&self, q: &[f32], k: usize) -> Vec<(f32, usize)> {
         let k = k.min(self.len());
         let Some(nz) = NonZero::new(k) else { return vec![] };
-        match &self.tree {
-            Some(t) => t.query(q, nz),
-            None => self.brute_force(q, k),
-        }
+        let Some(tree) = &self.tree else { return self.brute_force(q, k) };
+        // The tree's k are the right distances but its own order among equal ones: every key
+        // as near as its k-th (with slack for the tree's summation order), re-measured as brute
+        // force measures them, decides, so ties go to the lower index as in every search.
+        let reach = tree.query(q, nz).last().map_or(0.0, |p| p.0);
+        let mut near: Vec<(f32, usize)> = tree
+            .within(q, reach * (1.0 + 1e-4) + f32::MIN_POSITIVE)
+            .into_iter()
+            .map(|i| (self.distance(q, i), i))
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        near.truncate(k);
+        near
+    }
+
+    /// The squared distance from `q` to key i, summed in one fixed order (the reference's).
+    fn distance(&self, q: &[f32], i: usize) -> f32 {
+        self.key(i).iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum()
     }
 
     /// Exhaustive search: the reference.
     pub fn brute_force(&self, q: &[f32], k: usize) -> Vec<(f32, usize)> {
-        let mut all: Vec<(f32, usize)> = self
-            .keys
-            .chunks_exact(self.dim)
-            .enumerate()
-            .map(|(i, key)| (key.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>(), i))
-            .collect();
+        let mut all: Vec<(f32, usize)> = (0..self.len()).map(|i| (self.distance(q, i), i)).collect();
         let k = k.min(all.len());
         if k == 0 {
             return vec![];
@@ -203,6 +254,22 @@ impl Matcher {
     pub fn key(&self, i: usize) -> &[f32] {
         &self.keys[i * self.dim..(i + 1) * self.dim]
     }
+}
+
+/// The least of `block`, eight lanes at a time (a loop the compiler vectorises); NaN scores
+/// are passed over (none arise: `select` sees finite keys and queries only).
+fn block_min(block: &[f32]) -> f32 {
+    let mut lanes = [f32::INFINITY; 8];
+    let mut chunks = block.chunks_exact(8);
+    for chunk in chunks.by_ref() {
+        for (m, &d) in lanes.iter_mut().zip(chunk) {
+            *m = if d < *m { d } else { *m };
+        }
+    }
+    for &d in chunks.remainder() {
+        lanes[0] = if d < lanes[0] { d } else { lanes[0] };
+    }
+    lanes.iter().fold(f32::INFINITY, |m, &d| if d < m { d } else { m })
 }
 
 #[cfg(test)]
