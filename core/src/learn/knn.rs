@@ -180,7 +180,7 @@ impl Matcher {
         let mut kept: Vec<(f32, usize)> = Vec::with_capacity(2 * k);
         const BLOCK: usize = 32;
         for (block_index, block) in row.chunks(BLOCK).enumerate() {
-            if kept.len() >= k && !(block_min(block) <= kept[k - 1].0 + slack) {
+            if kept.len() >= k && block_min(block) > kept[k - 1].0 + slack {
                 continue;
             }
             for (j, &d) in block.iter().enumerate() {
