@@ -111,7 +111,8 @@ impl Matcher {
             .then(|| {
                 let norms: Vec<f32> = keys.chunks_exact(dim).map(|k| k.iter().map(|v| v * v).sum()).collect();
                 let largest = norms.iter().fold(0f32, |m, &n| m.max(n));
-                // Non-finite keys have no error bound: those matchers search exhaustively.
+                // Non-finite keys have no error bound: those matchers answer a batch one query
+                // at a time.
                 if !largest.is_finite() {
                     return None;
                 }
@@ -222,6 +223,9 @@ impl Matcher {
         // as near as its k-th (with slack for the tree's summation order), re-measured as brute
         // force measures them, decides, so ties go to the lower index as in every search.
         let reach = tree.query(q, nz).last().map_or(0.0, |p| p.0);
+        if !reach.is_finite() {
+            return self.brute_force(q, k);
+        }
         let mut near: Vec<(f32, usize)> = tree
             .within(q, reach * (1.0 + 1e-4) + f32::MIN_POSITIVE)
             .into_iter()
