@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Every test: formatting and lints (rustfmt; clippy, warnings as errors), the native workspace
-# tests, the Python package's tests (Gymnasium's env checker among them), a few seconds of
+# Every test: formatting and lints (rustfmt; clippy, warnings as errors, on every build), the
+# native workspace tests, the Python package's tests (Gymnasium's env checker among them), a few seconds of
 # fuzzing per loader, the core build for wasm32, the web crate's tests
 # in headless Chromium, and the playground end to end (playwright-core driving Debian's
 # Chromium). Ends with one summed "N passed, N failed" line.
@@ -33,7 +33,13 @@ run() {
 run fmt cargo fmt --all --check
 # Every relative link and #anchor of README.md, docs/ and results/README.md resolves.
 run links python3 tests/links.py
-run clippy cargo clippy --workspace --all-targets -- -D warnings
+# Clippy lints our crates while the builds below compile them: clippy-driver as cargo's
+# workspace wrapper, which is how `cargo clippy` itself runs it, with its arguments in
+# CLIPPY_ARGS. A separate `cargo clippy` type-checked every dependency a second time (check
+# artifacts are not build artifacts): 7 of a cold run's 20 minutes. Every cargo step below
+# builds through it, so they share one fingerprint of our crates; warnings are errors.
+export RUSTC_WORKSPACE_WRAPPER="${CLIPPY_DRIVER:-clippy-driver}"
+export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
 run native cargo test --workspace
 # The Python package, built by maturin and installed, then Gymnasium's checker and the rest.
 # Built in the dev profile, so that it reuses the native tests' build of core and its
