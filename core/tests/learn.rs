@@ -141,7 +141,14 @@ fn batch_memory_labels_are_the_softmin_over_the_demo_minibatch_by_hand() {
     let (s, s2): (Vec<f32>, Vec<f32>) =
         ((0..3 * 22).map(|_| rng.normal()).collect(), (0..3 * 22).map(|_| rng.normal()).collect());
     let inputs = |o: &[f32], g: &[f32]| learner.inputs(o, g);
-    let (l, l2) = labels.batch_labels(&learner.actor_target, &demo, &inputs, (&s, &s2), &Device::Cpu).unwrap();
+    let (l, l2) =
+        labels.batch_labels(&learner.actor_target, &demo, &inputs, (Some(&s), Some(&s2)), &Device::Cpu).unwrap();
+    let (l, l2) = (l.unwrap(), l2.unwrap());
+    // One side alone (Actor-SSIL's): the same labels, and no next-state labels computed.
+    let (alone, none) =
+        labels.batch_labels(&learner.actor_target, &demo, &inputs, (Some(&s), None), &Device::Cpu).unwrap();
+    assert!(none.is_none());
+    assert_eq!(alone.unwrap().to_vec2::<f32>().unwrap(), l.to_vec2::<f32>().unwrap());
     let (keys, keys_next) = (learner.inputs(&demo.obs, &demo.goal), learner.inputs(&demo.obs_next, &demo.goal));
     for (queries, keys, got) in [(&s, &keys, l), (&s2, &keys_next, l2)] {
         let got = got.to_vec2::<f32>().unwrap();

@@ -404,9 +404,9 @@ impl Ddpg {
                     .demo_batch(cfg.ddpg.batch_size, cfg.replay.her_future_p, rng)
                     .ok_or_else(|| LearnError::Config("the batch memory holds no demo states".into()))?;
                 let inputs = |o: &[f32], g: &[f32]| self.inputs(o, g);
-                let (l, l2) =
-                    labels.batch_labels(&self.actor_target, &demo, &inputs, (&b.s_rows, &b.s2_rows), &self.device)?;
-                (ssil_actor.then_some(l), ssil_critic.then_some(l2), now() - t0)
+                let wanted = (ssil_actor.then_some(&b.s_rows[..]), ssil_critic.then_some(&b.s2_rows[..]));
+                let (l, l2) = labels.batch_labels(&self.actor_target, &demo, &inputs, wanted, &self.device)?;
+                (l, l2, now() - t0)
             }
             _ => {
                 let wanted: Vec<&[f32]> = [(ssil_critic, &b.s2_rows), (ssil_actor, &b.s_rows)]

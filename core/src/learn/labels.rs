@@ -71,32 +71,42 @@ impl SsilLabels {
     /// The batch reading of eq. 7 (the DEX code's k-NN with the target actor's values):
     /// a_SSIL(s) = Σ_j softmin(d)_j π'(s_E,j) over the K keys s_E of `demo` nearest to s, and
     /// a_SSIL(s') the same over its next states s'_E, for normalised query rows `s_rows` and
-    /// `s2_rows`. `inputs` normalises (o, g) rows into the network's input space.
+    /// `s2_rows`; a side given None is neither computed nor returned (Actor-SSIL needs no
+    /// next-state labels). `inputs` normalises (o, g) rows into the network's input space.
     pub fn batch_labels(
         &self,
         target_actor: &Mlp,
         demo: &Batch,
         inputs: &Inputs,
-        (s_rows, s2_rows): (&[f32], &[f32]),
+        (s_rows, s2_rows): (Option<&[f32]>, Option<&[f32]>),
         device: &Device,
-    ) -> Result<(Tensor, Tensor)> {
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let task = self.demos.task;
         let (d, a) = (task.obs_dim() + GOAL_DIM, task.act_dim());
-        let mut keys = inputs(&demo.obs, &demo.goal);
-        let n = keys.len() / d;
-        if n == 0 {
+        if demo.obs.is_empty() {
             return Err(LearnError::Config("SSIL needs at least one demo state to match".into()));
         }
-        keys.extend(inputs(&demo.obs_next, &demo.goal));
-        // One target-actor forward for the states and the next states.
-        let values = target_actor.forward_frozen(&Tensor::from_vec(keys.clone(), (2 * n, d), device)?)?.tanh()?;
-        let values = values.flatten_all()?.to_vec1::<f32>()?;
-        let k = self.cfg.k_neighbours;
-        let label = |rows: &[f32], half: usize| {
-            let (keys, values) = (&keys[half * n * d..(half + 1) * n * d], &values[half * n * a..(half + 1) * n * a]);
-            Tensor::from_vec(softmin_propagate(rows, keys, values, d, a, k), (rows.len() / d, a), device)
+        // The keys of each wanted side, s_E then s'_E, and one target-actor forward for all.
+        let sides = [(s_rows, &demo.obs), (s2_rows, &demo.obs_next)];
+        let keys: Vec<f32> =
+            sides.iter().filter(|(rows, _)| rows.is_some()).flat_map(|(_, obs)| inputs(obs, &demo.goal)).collect();
+        let rows_in = keys.len() / d;
+        let values = if rows_in == 0 {
+            vec![]
+        } else {
+            let values = target_actor.forward_frozen(&Tensor::from_vec(keys.clone(), (rows_in, d), device)?)?.tanh()?;
+            values.flatten_all()?.to_vec1::<f32>()?
         };
-        Ok((label(s_rows, 0)?, label(s2_rows, 1)?))
+        let n = demo.obs.len() / task.obs_dim();
+        let k = self.cfg.k_neighbours;
+        let mut half = 0;
+        let mut label = |rows: Option<&[f32]>| -> Result<Option<Tensor>> {
+            let Some(rows) = rows else { return Ok(None) };
+            let (keys, values) = (&keys[half * n * d..(half + 1) * n * d], &values[half * n * a..(half + 1) * n * a]);
+            half += 1;
+            Ok(Some(Tensor::from_vec(softmin_propagate(rows, keys, values, d, a, k), (rows.len() / d, a), device)?))
+        };
+        Ok((label(s_rows)?, label(s2_rows)?))
     }
 
     /// Eq. 7: a_SSIL(s) = (1/K) Σ_{s_E ∈ kNN(s)} π'(s_E), with the target actor and no
