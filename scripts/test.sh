@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Every test: formatting and lints (rustfmt; clippy, warnings as errors, on every build), the
-# native workspace tests, the Python package's tests (Gymnasium's env checker among them), a few seconds of
-# fuzzing per loader, the core build for wasm32, the web crate's tests
-# in headless Chromium, and the playground end to end (playwright-core driving Debian's
+# native workspace tests, the Python package's tests (Gymnasium's env checker among them), a
+# few seconds of fuzzing per loader, the core build for wasm32, the web crate's tests in
+# headless Chromium, and the playground end to end (playwright-core driving Debian's
 # Chromium). Ends with one summed "N passed, N failed" line.
 set -uo pipefail
 cd "$(dirname "$0")/.."
