@@ -5,6 +5,7 @@
 //! normalisers change (once per episode). kiddo needs the dimension at compile time; the four
 //! key sizes acssil uses (obs 19 or 35, plus a goal of 3) each get their tree type.
 
+use std::cmp::Ordering;
 use std::num::NonZero;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -197,7 +198,7 @@ impl Matcher {
             }
         }
         let mut exact: Vec<(f32, usize)> = kept.iter().map(|&(_, i)| (self.distance(q, i), i)).collect();
-        exact.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        exact.sort_by(nearer_first);
         exact.truncate(k);
         exact
     }
@@ -231,7 +232,7 @@ impl Matcher {
             .into_iter()
             .map(|i| (self.distance(q, i), i))
             .collect();
-        near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        near.sort_by(nearer_first);
         near.truncate(k);
         near
     }
@@ -248,9 +249,9 @@ impl Matcher {
         if k == 0 {
             return vec![];
         }
-        all.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all.select_nth_unstable_by(k - 1, nearer_first);
         all.truncate(k);
-        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all.sort_by(nearer_first);
         all
     }
 
@@ -274,6 +275,12 @@ fn block_min(block: &[f32]) -> f32 {
         lanes[0] = if d < lanes[0] { d } else { lanes[0] };
     }
     lanes.iter().fold(f32::INFINITY, |m, &d| if d < m { d } else { m })
+}
+
+/// Every search's order of (squared distance, key index): nearest first, ties to the lower
+/// index, so that all backends answer alike.
+fn nearer_first(a: &(f32, usize), b: &(f32, usize)) -> Ordering {
+    a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
 }
 
 #[cfg(test)]
