@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Prints markdown tables of eval success (every 10K steps) for run folders.
 
-usage: python3 scripts/results-table.py [--summary | --unseen] results/needle-pick/*/s* ...
+usage: python3 scripts/results-table.py [--summary | --unseen | --reference | --commands | --readme FILE] RUN...
+(e.g. results/needle-pick/*/s*)
 
 --summary: one row per run group (the folder above s<seed>) with each seed's final eval
 success, their mean and (population) standard deviation, the same for the final policy over
@@ -148,15 +149,24 @@ def readme(path, runs):
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    if args and args[0] == "--readme":
+    if not args or args[0] in ("-h", "--help"):
+        print(__doc__.strip())
+        sys.exit(0 if args else 2)
+    modes = ("--readme", "--summary", "--commands", "--reference", "--unseen")
+    if args[0].startswith("-") and args[0] not in modes:
+        sys.exit(f"results-table.py: unknown option {args[0]} (one of {', '.join(modes)}, or none)")
+    missing = [a for a in args[2 if args[0] == "--readme" else 1 if args[0] in modes else 0 :] if not Path(a).is_dir()]
+    if missing:
+        sys.exit(f"results-table.py: not a run folder: {', '.join(missing)}")
+    if args[0] == "--readme":
         readme(args[1], args[2:])
-    elif args and args[0] == "--summary":
+    elif args[0] == "--summary":
         summary_table(args[1:])
-    elif args and args[0] == "--commands":
+    elif args[0] == "--commands":
         commands_table(args[1:])
-    elif args and args[0] == "--reference":
+    elif args[0] == "--reference":
         curves_table(args[1:], reference_curve)
-    elif args and args[0] == "--unseen":
+    elif args[0] == "--unseen":
         curves_table(args[1:], unseen_curve)
     else:
         curves_table(args)
