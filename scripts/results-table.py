@@ -17,6 +17,7 @@ out) and the revision its binary was built from.
 "## Curves (20 episodes)", "## Curves (each evaluated policy over 50 unseen episodes)" and
 "## Final success" with the --commands, plain, --unseen and --summary tables of the runs.
 """
+import argparse
 import json
 import csv
 import statistics
@@ -148,25 +149,31 @@ def readme(path, runs):
 
 
 if __name__ == "__main__":
-    args = sys.argv[1:]
-    if not args or args[0] in ("-h", "--help"):
-        print(__doc__.strip())
-        sys.exit(0 if args else 2)
-    modes = ("--readme", "--summary", "--commands", "--reference", "--unseen")
-    if args[0].startswith("-") and args[0] not in modes:
-        sys.exit(f"results-table.py: unknown option {args[0]} (one of {', '.join(modes)}, or none)")
-    missing = [a for a in args[2 if args[0] == "--readme" else 1 if args[0] in modes else 0 :] if not Path(a).is_dir()]
-    if missing:
-        sys.exit(f"results-table.py: not a run folder: {', '.join(missing)}")
-    if args[0] == "--readme":
-        readme(args[1], args[2:])
-    elif args[0] == "--summary":
-        summary_table(args[1:])
-    elif args[0] == "--commands":
-        commands_table(args[1:])
-    elif args[0] == "--reference":
-        curves_table(args[1:], reference_curve)
-    elif args[0] == "--unseen":
-        curves_table(args[1:], unseen_curve)
+    def run_folder(path):
+        if not Path(path).is_dir():
+            raise argparse.ArgumentTypeError(f"not a run folder: {path}")
+        return path
+
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 2)[2],  # the modes, past the docstring's usage line
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    mode = parser.add_mutually_exclusive_group()
+    for flag in ("--summary", "--unseen", "--reference", "--commands"):
+        mode.add_argument(flag, action="store_true")
+    mode.add_argument("--readme", metavar="FILE")
+    parser.add_argument("runs", nargs="+", type=run_folder, metavar="RUN")
+    args = parser.parse_args()
+    if args.readme:
+        readme(args.readme, args.runs)
+    elif args.summary:
+        summary_table(args.runs)
+    elif args.commands:
+        commands_table(args.runs)
+    elif args.reference:
+        curves_table(args.runs, reference_curve)
+    elif args.unseen:
+        curves_table(args.runs, unseen_curve)
     else:
-        curves_table(args)
+        curves_table(args.runs)
