@@ -37,6 +37,15 @@ pub struct UpdateStats {
     pub knn_seconds: f64,
 }
 
+/// What an actor step measured: its loss, mean Q(s, π(s)) over the replay batch, and the mean
+/// distance to the imitation term's label (`UpdateStats::ssil_distance`).
+#[derive(Clone, Copy)]
+struct ActorStep {
+    loss: f32,
+    q_mean: f32,
+    label_distance: f32,
+}
+
 /// The imitation term of a DDPG-family method.
 enum Imitation {
     /// Base AC.
@@ -378,6 +387,35 @@ impl Ddpg {
         Ok(())
     }
 
+    /// The replay batch's actor step: -mean Q(s, π(s)) + α mean d(π(s), label) + λ mean π²,
+    /// the label term only where `labels` is given.
+    fn replay_actor_step(
+        &mut self,
+        s: &Tensor,
+        labels: Option<&Tensor>,
+        alpha: f64,
+        distance: ActionDistance,
+        env_step: u64,
+    ) -> Result<ActorStep> {
+        let (pi, q_pi) = self.policy_and_q(s)?;
+        let terms = actor_loss(&q_pi, &pi, labels, self.cfg.ddpg.action_l2, alpha, distance)?;
+        let label_distance = terms.ssil_distance.map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
+        let loss = self.actor_step(&terms.total, "actor loss", env_step)?;
+        Ok(ActorStep { loss, q_mean: terms.q_mean.to_scalar::<f32>()?, label_distance })
+    }
+
+    /// How every DDPG-family iteration ends: Polyak on both targets, then what it measured.
+    fn finish(&self, critic_loss: f32, actor: ActorStep, knn_seconds: f64) -> Result<UpdateStats> {
+        self.polyak()?;
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss: actor.loss,
+            q_mean: actor.q_mean,
+            ssil_distance: actor.label_distance,
+            knn_seconds,
+        })
+    }
+
     /// Base AC, Actor-SSIL and AC-SSIL.
     fn update_ssil(
         &mut self,
@@ -437,18 +475,9 @@ impl Ddpg {
         let critic_loss = self.critic_step(&b.s, &b.a, &y, env_step)?;
 
         // Actor, eq. 8: -mean Q(s, π(s)) + α mean d(π(s), a_SSIL(s)) + λ mean π(s)².
-        let (pi, q_pi) = self.policy_and_q(&b.s)?;
-        let terms = actor_loss(&q_pi, &pi, labels.as_ref(), self.cfg.ddpg.action_l2, alpha, self.cfg.ssil.distance)?;
-        let ssil_distance = terms.ssil_distance.map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
-        let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
-        self.polyak()?;
-        Ok(UpdateStats {
-            critic_loss,
-            actor_loss,
-            q_mean: terms.q_mean.to_scalar::<f32>()?,
-            ssil_distance,
-            knn_seconds,
-        })
+        let distance = self.cfg.ssil.distance;
+        let actor = self.replay_actor_step(&b.s, labels.as_ref(), alpha, distance, env_step)?;
+        self.finish(critic_loss, actor, knn_seconds)
     }
 
     /// Base AC's critic step on `b` (y = clamp(r + γ Q'(s', π'(s')), -clip_return, 0)).
@@ -473,9 +502,7 @@ impl Ddpg {
         let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
         let b = self.tensors(replay.sample(bs, p, rng))?;
         let critic_loss = self.base_critic_step(&b, env_step)?;
-        let (pi, q_pi) = self.policy_and_q(&b.s)?;
-        let terms = actor_loss(&q_pi, &pi, None, l2, 0.0, DEX_DISTANCE)?;
-        let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
+        let actor = self.replay_actor_step(&b.s, None, 0.0, DEX_DISTANCE, env_step)?;
 
         let e = self.tensors(self.demo_batch(Sampler::Her, rng)?)?;
         self.base_critic_step(&e, env_step)?;
@@ -489,16 +516,9 @@ impl Ddpg {
         };
         let w = self.cfg.guidance.weight as f64;
         let bc = demo_actor_loss(&q_pi_e, &pi_e, &e.a, filter.as_ref(), w, l2, DEX_DISTANCE)?;
-        let ssil_distance = bc.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
+        let label_distance = bc.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
         self.actor_step(&bc.total, "demo actor loss", env_step)?;
-        self.polyak()?;
-        Ok(UpdateStats {
-            critic_loss,
-            actor_loss,
-            q_mean: terms.q_mean.to_scalar::<f32>()?,
-            ssil_distance,
-            knn_seconds: 0.0,
-        })
+        self.finish(critic_loss, ActorStep { label_distance, ..actor }, 0.0)
     }
 
     /// AC-BC: Base AC's critic step; one actor step on Base AC's loss over the replay batch
@@ -513,22 +533,16 @@ impl Ddpg {
         let pi_e = self.actor.forward(&e.s)?.tanh()?;
         let bc = action_distance(&pi_e, &e.a, DEX_DISTANCE)?.mean_all()?;
         let total = (&terms.total + (&bc * self.cfg.guidance.weight as f64)?)?;
-        let actor_loss = self.actor_step(&total, "actor loss", env_step)?;
-        self.polyak()?;
-        Ok(UpdateStats {
-            critic_loss,
-            actor_loss,
-            q_mean: terms.q_mean.to_scalar::<f32>()?,
-            ssil_distance: bc.to_scalar::<f32>()?,
-            knn_seconds: 0.0,
-        })
+        let loss = self.actor_step(&total, "actor loss", env_step)?;
+        let actor = ActorStep { loss, q_mean: terms.q_mean.to_scalar::<f32>()?, label_distance: bc.to_scalar::<f32>()? };
+        self.finish(critic_loss, actor, 0.0)
     }
 
     /// DEX (§4.4): replay and demo batches from `her_seq`; ã(s) propagates a_E over the demo
     /// batch's s_E, ã'(s') propagates a'_E over its s'_E. Critic: y = clamp(r + γ Q'(s', a')
     /// - w d(ã'(s'), a'), -critic_clip, 0); actor: -mean[Q - w d(π(s), ã(s))] + λ mean π².
     fn update_dex(&mut self, replay: &Replay, rng: &mut Rng32, env_step: u64) -> Result<UpdateStats> {
-        let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
+        let (bs, p) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p);
         let (d, a_dim, k) = (self.task().obs_dim() + GOAL_DIM, self.task().act_dim(), self.cfg.guidance.dex_k);
         let w = self.cfg.guidance.weight as f64;
         let b = self.tensors(replay.sample_with(Sampler::HerSeq, bs, p, rng))?;
@@ -545,18 +559,8 @@ impl Ddpg {
         let penalty = (action_distance(&labels2, &a2, DEX_DISTANCE)? * w)?;
         let y = critic_target_penalised(&b.r, &q2, &penalty, self.cfg.ddpg.gamma, self.cfg.guidance.critic_clip)?;
         let critic_loss = self.critic_step(&b.s, &b.a, &y, env_step)?;
-        let (pi, q_pi) = self.policy_and_q(&b.s)?;
-        let terms = actor_loss(&q_pi, &pi, Some(&labels), l2, w, DEX_DISTANCE)?;
-        let ssil_distance = terms.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
-        let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
-        self.polyak()?;
-        Ok(UpdateStats {
-            critic_loss,
-            actor_loss,
-            q_mean: terms.q_mean.to_scalar::<f32>()?,
-            ssil_distance,
-            knn_seconds: 0.0,
-        })
+        let actor = self.replay_actor_step(&b.s, Some(&labels), w, DEX_DISTANCE, env_step)?;
+        self.finish(critic_loss, actor, 0.0)
     }
 
     /// AC-STD (`ac-ssil.md`): y = clamp(r + γ Q'(s', π'(s')) - α d_STD, -critic_clip, 0);
@@ -568,27 +572,18 @@ impl Ddpg {
         env_step: u64,
         now: &dyn Fn() -> f64,
     ) -> Result<UpdateStats> {
-        let (bs, p, l2) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p, self.cfg.ddpg.action_l2);
+        let (bs, p) = (self.cfg.ddpg.batch_size, self.cfg.replay.her_future_p);
         let b = self.tensors(replay.sample(bs, p, rng))?;
         let Imitation::Std { distances } = &self.imitation else { unreachable!("update_std is AC-STD's") };
         let t0 = now();
         let d_std = distances.distances(&b.s_rows, &b.s2_rows);
         let knn_seconds = now() - t0;
-        let ssil_distance = d_std.iter().sum::<f32>() / d_std.len().max(1) as f32;
+        let mean_d_std = d_std.iter().sum::<f32>() / d_std.len().max(1) as f32;
         let penalty = (Tensor::from_vec(d_std, (bs, 1), &self.device)? * self.cfg.guidance.weight as f64)?;
         let (_, q2) = self.target_next(&b.s2)?;
         let y = critic_target_penalised(&b.r, &q2, &penalty, self.cfg.ddpg.gamma, self.cfg.guidance.critic_clip)?;
         let critic_loss = self.critic_step(&b.s, &b.a, &y, env_step)?;
-        let (pi, q_pi) = self.policy_and_q(&b.s)?;
-        let terms = actor_loss(&q_pi, &pi, None, l2, 0.0, DEX_DISTANCE)?;
-        let actor_loss = self.actor_step(&terms.total, "actor loss", env_step)?;
-        self.polyak()?;
-        Ok(UpdateStats {
-            critic_loss,
-            actor_loss,
-            q_mean: terms.q_mean.to_scalar::<f32>()?,
-            ssil_distance,
-            knn_seconds,
-        })
+        let actor = self.replay_actor_step(&b.s, None, 0.0, DEX_DISTANCE, env_step)?;
+        self.finish(critic_loss, ActorStep { label_distance: mean_d_std, ..actor }, knn_seconds)
     }
 }
