@@ -1,0 +1,6 @@
+- task=NeedleRegrasp-v0
+- agent=acssil_batch
+- device=cpu
+- use_wb=False
+- n_train_steps=150001
+- seed=3
