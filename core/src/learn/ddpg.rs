@@ -534,7 +534,8 @@ impl Ddpg {
         let bc = action_distance(&pi_e, &e.a, DEX_DISTANCE)?.mean_all()?;
         let total = (&terms.total + (&bc * self.cfg.guidance.weight as f64)?)?;
         let loss = self.actor_step(&total, "actor loss", env_step)?;
-        let actor = ActorStep { loss, q_mean: terms.q_mean.to_scalar::<f32>()?, label_distance: bc.to_scalar::<f32>()? };
+        let actor =
+            ActorStep { loss, q_mean: terms.q_mean.to_scalar::<f32>()?, label_distance: bc.to_scalar::<f32>()? };
         self.finish(critic_loss, actor, 0.0)
     }
 
