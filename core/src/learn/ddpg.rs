@@ -399,9 +399,8 @@ impl Ddpg {
     ) -> Result<ActorStep> {
         let (pi, q_pi) = self.policy_and_q(s)?;
         let terms = actor_loss(&q_pi, &pi, labels, self.cfg.ddpg.action_l2, alpha, distance)?;
-        let label_distance = terms.ssil_distance.map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
         let loss = self.actor_step(&terms.total, "actor loss", env_step)?;
-        Ok(ActorStep { loss, q_mean: terms.q_mean.to_scalar::<f32>()?, label_distance })
+        Ok(ActorStep { loss, q_mean: terms.q_mean.to_scalar::<f32>()?, label_distance: terms.label_distance()? })
     }
 
     /// How every DDPG-family iteration ends: Polyak on both targets, then what it measured.
@@ -516,7 +515,7 @@ impl Ddpg {
         };
         let w = self.cfg.guidance.weight as f64;
         let bc = demo_actor_loss(&q_pi_e, &pi_e, &e.a, filter.as_ref(), w, l2, DEX_DISTANCE)?;
-        let label_distance = bc.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0);
+        let label_distance = bc.label_distance()?;
         self.actor_step(&bc.total, "demo actor loss", env_step)?;
         self.finish(critic_loss, ActorStep { label_distance, ..actor }, 0.0)
     }

@@ -43,6 +43,13 @@ pub struct ActorLoss {
     pub ssil_distance: Option<Tensor>,
 }
 
+impl ActorLoss {
+    /// The mean distance to the label as a number for the logs; 0 without a label term.
+    pub fn label_distance(&self) -> Result<f32> {
+        Ok(self.ssil_distance.as_ref().map(|d| d.to_scalar::<f32>()).transpose()?.unwrap_or(0.0))
+    }
+}
+
 pub fn actor_loss(
     q_pi: &Tensor,
     pi: &Tensor,
