@@ -109,12 +109,14 @@ def commands_table(runs):
 
 
 def seed_cells(named):
-    """'s1 0.80, s2 0.70 | mean | std', or blanks where nothing was measured."""
+    """'s1 0.80, s2 0.70 | mean | std', or blanks where nothing was measured (no std for one
+    run: one seed says nothing about the spread, as the report's "—")."""
     if not named:
         return " | | "
     values = [v for _, v in named]
     per_seed = ", ".join(f"{name} {v:.2f}" for name, v in named)
-    return f"{per_seed} | {statistics.mean(values):.2f} | {statistics.pstdev(values):.2f}"
+    spread = f"{statistics.pstdev(values):.2f}" if len(values) > 1 else "—"
+    return f"{per_seed} | {statistics.mean(values):.2f} | {spread}"
 
 
 def readme(path, runs):
