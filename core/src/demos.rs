@@ -88,6 +88,23 @@ impl DemoSet {
         self
     }
 
+    /// The episodes at `which`, in that order (repeats allowed), e.g. the ones a replay
+    /// buffer still holds. Every index must be below `episodes`.
+    pub fn episodes_at(&self, which: &[usize]) -> DemoSet {
+        let gather = |rows: &[f32]| {
+            let per = rows.len() / self.episodes.max(1);
+            which.iter().flat_map(|&e| rows[e * per..(e + 1) * per].iter().copied()).collect()
+        };
+        DemoSet {
+            episodes: which.len(),
+            observation: gather(&self.observation),
+            achieved_goal: gather(&self.achieved_goal),
+            desired_goal: gather(&self.desired_goal),
+            action: self.action.as_deref().map(gather),
+            ..*self
+        }
+    }
+
     /// Drops the actions: the view SSIL may use.
     pub fn into_state_only(self) -> StateDemos {
         StateDemos {
@@ -273,5 +290,15 @@ mod tests {
         let states = set.clone().into_state_only().first_episodes(1);
         assert_eq!((states.episodes, states.observation.len()), (1, STATES_PER_EPISODE * o));
         assert_eq!(set.clone().first_episodes(9), set, "more than held keeps them all");
+
+        let picked = set.episodes_at(&[2, 0]);
+        assert_eq!(picked.episodes, 2);
+        let per = STATES_PER_EPISODE * o;
+        assert_eq!(picked.observation[..per], set.observation[2 * per..3 * per]);
+        assert_eq!(picked.observation[per..], set.observation[..per]);
+        let per = MAX_STEPS * a;
+        let (got, all) = (picked.action.as_ref().unwrap(), set.action.as_ref().unwrap());
+        assert_eq!((&got[..per], &got[per..]), (&all[2 * per..3 * per], &all[..per]));
+        assert_eq!(set.episodes_at(&[0, 1, 2]), set, "every episode in order is the set");
     }
 }

@@ -32,6 +32,10 @@ struct Check {
     /// The labels the learner trains on now (the last relabelling), and where they are.
     in_use: IdmReport,
     in_use_source: &'static str,
+    /// How many of the file's demo episodes the labels in use cover (a full replay buffer
+    /// replaces demo episodes as it does the agent's).
+    demo_episodes_held: usize,
+    demo_episodes: usize,
     /// (env step, mean absolute change of the demo labels) at each relabelling the run logged.
     relabel_change: Vec<(u64, f64)>,
 }
@@ -45,7 +49,11 @@ pub fn run(args: IdmCheckArgs) -> anyhow::Result<()> {
                 "task": c.task.name(),
                 "env_steps": c.env_steps,
                 "report": c.model,
-                "labels_in_use": { "source": c.in_use_source, "report": c.in_use },
+                "labels_in_use": {
+                    "source": c.in_use_source,
+                    "demo_episodes": c.demo_episodes_held,
+                    "report": c.in_use,
+                },
                 "relabel_change": c.relabel_change,
             })
         );
@@ -68,8 +76,8 @@ pub fn run(args: IdmCheckArgs) -> anyhow::Result<()> {
     );
     print(&c.model);
     println!(
-        "the labels in use ({}, {} transitions), against the recorded actions:",
-        c.in_use_source, c.in_use.transitions
+        "the labels in use ({}: {} of the file's {} demo episodes, {} transitions), against the recorded actions:",
+        c.in_use_source, c.demo_episodes_held, c.demo_episodes, c.in_use.transitions
     );
     print(&c.in_use);
     if let (Some(first), Some(last)) = (c.relabel_change.first(), c.relabel_change.last()) {
@@ -135,35 +143,47 @@ fn check(args: &IdmCheckArgs) -> anyhow::Result<Check> {
             args.demos.display()
         );
     }
-    // The labels in use: an action-based method's own demo buffer, else the replay's demo
-    // episodes (stored first, in the file's order). Those must be this file's demos.
-    let o = task.obs_dim();
-    let demo_slots: Vec<usize> = (0..trainer.replay.size).filter(|&e| trainer.replay.is_demo(e)).collect();
-    if demo_slots.iter().enumerate().any(|(i, &e)| i != e) {
-        bail!("the run's buffer has replaced some of its demo episodes; their labels in use cannot be matched to the file");
-    }
-    for (i, &e) in demo_slots.iter().enumerate() {
-        let per = (acssil_core::env::MAX_STEPS + 1) * o;
-        if set.observation.get(i * per..(i + 1) * per) != Some(trainer.replay.episode_obs(e)) {
-            bail!("{} holds other demos than the run's (its episode {i} differs)", args.demos.display());
+    // The labels in use: an action-based method's own demo buffer (every demo, never
+    // replaced), else the replay's demo slots, of which a full buffer may have replaced some.
+    // Each held episode is found in the file by its states, so that only the labels of the
+    // file's own demos are compared, each against its own recorded actions.
+    let (o, per_labels) = (task.obs_dim(), acssil_core::env::MAX_STEPS * task.act_dim());
+    let (held, source): (Vec<(&[f32], &[f32])>, _) = match trainer.learner.inferred_demo_buffer() {
+        Some((b, _)) => {
+            let held = (0..b.size).map(|e| (b.episode_obs(e), &b.actions[e * per_labels..(e + 1) * per_labels]));
+            (held.collect(), "the learner's demo buffer")
         }
-    }
-    let (labels, source) = match trainer.learner.inferred_demo_actions() {
-        Some((labels, _)) => (labels.to_vec(), "the learner's demo buffer"),
         None => {
-            let per = acssil_core::env::MAX_STEPS * task.act_dim();
-            (
-                demo_slots.iter().flat_map(|&e| trainer.replay.actions[e * per..(e + 1) * per].to_vec()).collect(),
-                "the replay buffer's demo episodes",
-            )
+            let r = &trainer.replay;
+            let held = (0..r.size)
+                .filter(|&e| r.is_demo(e))
+                .map(|e| (r.episode_obs(e), &r.actions[e * per_labels..(e + 1) * per_labels]));
+            (held.collect(), "the replay buffer's demo episodes")
         }
     };
+    let per_obs = (acssil_core::env::MAX_STEPS + 1) * o;
+    let file_episode =
+        |states: &[f32]| (0..set.episodes).find(|&i| &set.observation[i * per_obs..(i + 1) * per_obs] == states);
+    let mut order = Vec::with_capacity(held.len());
+    for (slot, (states, _)) in held.iter().enumerate() {
+        let i = file_episode(states).with_context(|| {
+            format!(
+                "{} holds other demos than the run's (the run's demo episode {slot} is not in it)",
+                args.demos.display()
+            )
+        })?;
+        order.push(i);
+    }
+    let labels: Vec<f32> = held.iter().flat_map(|(_, l)| l.iter().copied()).collect();
+    let held_set = set.episodes_at(&order);
     Ok(Check {
         task,
         env_steps: trainer.env_steps,
         model: compare(idm, &set)?,
-        in_use: compare_labels(idm, &labels, &set)?,
+        in_use: compare_labels(idm, &labels, &held_set)?,
         in_use_source: source,
+        demo_episodes_held: held.len(),
+        demo_episodes: set.episodes,
         relabel_change: relabel_changes(&args.run)?,
     })
 }

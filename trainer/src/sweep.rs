@@ -349,39 +349,49 @@ fn seconds_per_step(dir: &Path, config: &Config) -> Option<f64> {
     (steps > 0 && seconds > 0.0).then(|| seconds / steps as f64)
 }
 
-/// Each run's estimated core-seconds left: its steps to go at the rate its grid's own runs
-/// of the same task and method record (else of the same method, else of any run; with no
-/// run measured yet, one second a step, so that the order is by steps left).
-fn seconds_left(grid: &Grid, states: &[RunState]) -> Vec<f64> {
-    let rates: Vec<Option<f64>> = grid.cells.iter().map(|c| seconds_per_step(&c.dir, &c.config)).collect();
-    let mean_rate = |keep: &dyn Fn(&Cell) -> bool| {
-        let v: Vec<f64> = grid.cells.iter().zip(&rates).filter(|(c, _)| keep(c)).filter_map(|(_, r)| *r).collect();
-        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-    };
+/// Steps each run has to go.
+fn steps_left(grid: &Grid, states: &[RunState]) -> Vec<u64> {
     grid.cells
         .iter()
         .zip(states)
         .map(|(cell, state)| {
             let steps = cell.config.train.steps;
-            let left = match *state {
+            match *state {
                 RunState::Finished => 0,
                 RunState::Interrupted { step } => steps.saturating_sub(step),
                 RunState::Unstarted { .. } => steps,
-            };
-            let rate = mean_rate(&|c| c.task == cell.task && c.method == cell.method)
-                .or_else(|| mean_rate(&|c| c.method == cell.method))
-                .or_else(|| mean_rate(&|_| true))
-                .unwrap_or(1.0);
-            left as f64 * rate
+            }
         })
         .collect()
+}
+
+/// Each run's estimated core-seconds left: its steps to go at the rate its grid's own runs
+/// of the same task and method record (else of the same method, else of any run). None
+/// while no run of the grid has recorded its speed: an estimate from nothing would mislead.
+fn seconds_left(grid: &Grid, states: &[RunState]) -> Option<Vec<f64>> {
+    let rates: Vec<Option<f64>> = grid.cells.iter().map(|c| seconds_per_step(&c.dir, &c.config)).collect();
+    let mean_rate = |keep: &dyn Fn(&Cell) -> bool| {
+        let v: Vec<f64> = grid.cells.iter().zip(&rates).filter(|(c, _)| keep(c)).filter_map(|(_, r)| *r).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    mean_rate(&|_| true)?;
+    let left = steps_left(grid, states);
+    let cost = grid.cells.iter().zip(left).map(|(cell, left)| {
+        let rate = mean_rate(&|c| c.task == cell.task && c.method == cell.method)
+            .or_else(|| mean_rate(&|c| c.method == cell.method))
+            .or_else(|| mean_rate(&|_| true));
+        left as f64 * rate.unwrap_or(0.0)
+    });
+    Some(cost.collect())
 }
 
 /// The run numbers in `order`: the grid's, or the cheapest left first (ties in grid order).
 fn ordered(grid: &Grid, states: &[RunState], order: Order) -> Vec<usize> {
     let mut indices: Vec<usize> = (0..grid.cells.len()).collect();
     if order == Order::Cheapest {
-        let cost = seconds_left(grid, states);
+        // With no speed recorded yet, the steps left rank the runs.
+        let cost = seconds_left(grid, states)
+            .unwrap_or_else(|| steps_left(grid, states).into_iter().map(|s| s as f64).collect());
         indices.sort_by(|&a, &b| cost[a].total_cmp(&cost[b]).then(a.cmp(&b)));
     }
     indices
@@ -477,7 +487,7 @@ fn print_status(grid_path: &Path, grid: &Grid, order: Order) -> anyhow::Result<(
     let mut lines = Vec::new();
     let width = grid.cells.iter().map(|c| c.name().len()).max().unwrap_or(0);
     let states: Vec<RunState> = grid.cells.iter().map(run_state).collect::<anyhow::Result<_>>()?;
-    let cost = (order == Order::Cheapest).then(|| seconds_left(grid, &states));
+    let cost = if order == Order::Cheapest { seconds_left(grid, &states) } else { None };
     for i in ordered(grid, &states, order) {
         let cell = &grid.cells[i];
         let steps = cell.config.train.steps;
@@ -514,6 +524,9 @@ fn print_status(grid_path: &Path, grid: &Grid, order: Order) -> anyhow::Result<(
         counts[1],
         counts[2]
     );
+    if order == Order::Cheapest && cost.is_none() {
+        println!("no run of this grid has recorded its speed yet: the fewest steps left come first");
+    }
     for l in lines {
         println!("{l}");
     }
@@ -865,17 +878,18 @@ mod tests {
             RunState::Unstarted { leftovers: false },
             RunState::Interrupted { step: 1900 },
         ];
-        let cost = seconds_left(&grid, &states);
+        let cost = seconds_left(&grid, &states).unwrap();
         assert!((cost[0] - 4.0).abs() < 1e-9 && (cost[1] - 4.0).abs() < 1e-9, "{cost:?}");
         assert!((cost[2] - 40.0).abs() < 1e-9 && (cost[3] - 2.0).abs() < 1e-9, "{cost:?}");
         assert_eq!(ordered(&grid, &states, Order::Cheapest), [3, 0, 1, 2]);
         assert_eq!(ordered(&grid, &states, Order::Grid), [0, 1, 2, 3]);
         // A finished run costs nothing; with nothing measured, steps left decide.
         let finished = [RunState::Finished, states[1], states[2], states[3]];
-        assert_eq!(seconds_left(&grid, &finished)[0], 0.0);
+        assert_eq!(seconds_left(&grid, &finished).unwrap()[0], 0.0);
         let _ = std::fs::remove_dir_all(&out);
         let bare = Grid::parse(text, Path::new("order.toml"), Some(&out)).unwrap();
-        assert_eq!(seconds_left(&bare, &states), [2000.0, 2000.0, 2000.0, 100.0]);
+        assert_eq!(seconds_left(&bare, &states), None, "no speed recorded: no estimate");
+        assert_eq!(ordered(&bare, &states, Order::Cheapest), [3, 0, 1, 2]);
     }
 
     #[test]

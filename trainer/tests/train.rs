@@ -502,4 +502,29 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
         &["idm-check", "--run", recorded.to_str().unwrap(), "--demos", with.to_str().unwrap()],
         "needs an \"inferred\" run",
     );
+
+    // A full replay buffer (6 episodes: 4 demos, then 12 of the agent's) replaces demo
+    // episodes as it does the agent's: idm-check compares the labels of the demos it still
+    // holds, each against its own recorded actions; DEX's own demo buffer keeps all four.
+    for (method, source) in [("ac-ssil", "the replay buffer's demo episodes"), ("dex", "the learner's demo buffer")] {
+        let full = fresh_dir(&format!("inferred-{method}-full"));
+        let mut args = extra(&without);
+        args.extend(["--set".to_string(), "replay.capacity=300".to_string()]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = train_with(&full, "600", method, &args);
+        assert!(o.status.success(), "{method}: {}", String::from_utf8_lossy(&o.stderr));
+        let check =
+            acssil(&["idm-check", "--run", full.to_str().unwrap(), "--demos", with.to_str().unwrap(), "--json"]);
+        assert!(check.status.success(), "{method}: {}", String::from_utf8_lossy(&check.stderr));
+        let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&check.stdout).trim()).unwrap();
+        let held = v["labels_in_use"]["demo_episodes"].as_u64().unwrap();
+        assert_eq!(v["labels_in_use"]["source"], source);
+        assert_eq!(v["labels_in_use"]["report"]["transitions"].as_u64(), Some(50 * held), "{method}");
+        if method == "dex" {
+            assert_eq!(held, 4, "DEX's demo buffer is never replaced");
+        } else {
+            assert!(held < 4, "the buffer replaced no demo episode: the case is not tested");
+        }
+        let _ = std::fs::remove_dir_all(&full);
+    }
 }

@@ -189,12 +189,19 @@ impl Learner {
     /// The inferred demo actions in use and whether they are written yet (what a checkpoint
     /// stores); None where the demo actions are the file's or there are none.
     pub fn inferred_demo_actions(&self) -> Option<(&[f32], bool)> {
+        let (buffer, written) = self.inferred_demo_buffer()?;
+        Some((buffer.actions.as_slice(), written))
+    }
+
+    /// The demo buffer whose actions are the inverse-dynamics model's labels, and whether
+    /// they are written yet; None where the demo actions are the file's or there are none.
+    pub fn inferred_demo_buffer(&self) -> Option<(&Replay, bool)> {
         let (labels, buffer) = match self {
             Learner::Ddpg(l) => (l.demo_labels, l.demo_buffer()),
             Learner::Sac(l) => (l.demo_labels, l.demo_buffer()),
         };
         let DemoLabels::Inferred { written } = labels else { return None };
-        buffer.map(|b| (b.actions.as_slice(), written))
+        buffer.map(|b| (b, written))
     }
 
     /// Restores what `inferred_demo_actions` gave.
