@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use acssil_core::config::DemoReplay;
-use acssil_core::learn::idm::{compare, compare_labels, jaw_dims, IdmReport};
+use acssil_core::learn::idm::{compare, compare_labels, jaw_dims, IdmReport, PHASE_STEPS};
 use anyhow::{bail, Context};
 use clap::Args;
 
@@ -69,6 +69,13 @@ pub fn run(args: IdmCheckArgs) -> anyhow::Result<()> {
             "  jaw sign right: {:.4} of all steps, {:.4} of the {} steps where the recorded jaw changes sign",
             r.jaw_sign_right, r.jaw_sign_right_at_changes, r.jaw_changes
         );
+        let phases: Vec<String> = r
+            .motion_mae_by_phase
+            .iter()
+            .enumerate()
+            .map(|(k, e)| format!("steps {}-{}: {e:.4}", k * PHASE_STEPS, (k + 1) * PHASE_STEPS - 1))
+            .collect();
+        println!("  motion mean abs error by phase of the episode: {}", phases.join(", "));
     };
     println!(
         "{}, inverse-dynamics model at env step {}, {} demo transitions",

@@ -274,7 +274,14 @@ pub struct IdmReport {
     pub jaw_sign_right: f32,
     pub jaw_sign_right_at_changes: f32,
     pub jaw_changes: usize,
+    /// Mean absolute error over the motion (non-jaw) dimensions in each `PHASE_STEPS`-step
+    /// phase of the episode (steps 0-9, 10-19, ...): where in the task the labels are off
+    /// (a hand-over, say), which the whole-episode means hide.
+    pub motion_mae_by_phase: Vec<f32>,
 }
+
+/// Steps per phase of `IdmReport::motion_mae_by_phase` (five phases of a 50-step episode).
+pub const PHASE_STEPS: usize = 10;
 
 pub fn compare(idm: &InverseDynamics, set: &DemoSet) -> Result<IdmReport> {
     let task = idm.task;
@@ -332,7 +339,17 @@ pub fn compare_labels(idm: &InverseDynamics, labels: &[f32], set: &DemoSet) -> R
             }
         }
     }
+    let phases = T.div_ceil(PHASE_STEPS);
+    let (mut phase_abs, mut phase_n) = (vec![0.0f64; phases], vec![0usize; phases]);
+    for (row, (p, r)) in predicted.chunks_exact(a).zip(target.chunks_exact(a)).enumerate() {
+        let phase = (row % T) / PHASE_STEPS;
+        for i in (0..a).filter(|i| !jaws.contains(i)) {
+            phase_abs[phase] += (p[i] - r[i]).abs() as f64;
+            phase_n[phase] += 1;
+        }
+    }
     Ok(IdmReport {
+        motion_mae_by_phase: phase_abs.iter().zip(&phase_n).map(|(s, &k)| (s / k.max(1) as f64) as f32).collect(),
         transitions: n,
         mae: abs.iter().map(|s| (s / n.max(1) as f64) as f32).collect(),
         rmse: sq.iter().map(|s| (s / n.max(1) as f64).sqrt() as f32).collect(),
@@ -451,6 +468,40 @@ mod tests {
         }
         assert_eq!(replay.agent_slots(), vec![0, 1, 2]);
         assert_eq!(idm.label_demos(&mut replay).unwrap(), (0, 0.0));
+    }
+
+    /// Labels off by 0.2 on one motion dimension in steps 10-19 only, and a wrong jaw sign
+    /// at step 45: the phase means show where, the jaw counts apart from the motion.
+    #[test]
+    fn labels_compared_per_phase_of_the_episode() {
+        let task = Task::NeedlePick;
+        let (o, a) = (task.obs_dim(), task.act_dim());
+        let idm = InverseDynamics::new(task, &small(), 1).unwrap();
+        let recorded: Vec<f32> = (0..T * a).map(|i| if i % a == 4 { 1.0 } else { 0.1 }).collect();
+        let set = DemoSet {
+            task,
+            seed: 1,
+            episodes: 1,
+            attempts: 1,
+            observation: vec![0.0; (T + 1) * o],
+            achieved_goal: vec![0.0; (T + 1) * 3],
+            desired_goal: vec![0.0; (T + 1) * 3],
+            action: Some(recorded.clone()),
+        };
+        let mut labels = recorded.clone();
+        for t in 10..20 {
+            labels[t * a] += 0.2;
+        }
+        labels[45 * a + 4] = -1.0;
+        let report = compare_labels(&idm, &labels, &set).unwrap();
+        // Steps 10-19: 0.2 on one of four motion dimensions; the jaw is not a motion dimension.
+        let expected = [0.0, 0.05, 0.0, 0.0, 0.0];
+        assert_eq!(report.motion_mae_by_phase.len(), 5);
+        for (got, want) in report.motion_mae_by_phase.iter().zip(expected) {
+            assert!((got - want).abs() < 1e-6, "{:?}", report.motion_mae_by_phase);
+        }
+        assert!((report.mae[0] - 0.2 * 10.0 / 50.0).abs() < 1e-6);
+        assert!((report.jaw_sign_right - 49.0 / 50.0).abs() < 1e-6);
     }
 
     #[test]
