@@ -374,13 +374,13 @@ fn seconds_left(grid: &Grid, states: &[RunState]) -> Option<Vec<f64>> {
         let v: Vec<f64> = grid.cells.iter().zip(&rates).filter(|(c, _)| keep(c)).filter_map(|(_, r)| *r).collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     };
-    mean_rate(&|_| true)?;
+    let any_run = mean_rate(&|_| true)?;
     let left = steps_left(grid, states);
     let cost = grid.cells.iter().zip(left).map(|(cell, left)| {
         let rate = mean_rate(&|c| c.task == cell.task && c.method == cell.method)
             .or_else(|| mean_rate(&|c| c.method == cell.method))
-            .or_else(|| mean_rate(&|_| true));
-        left as f64 * rate.unwrap_or(0.0)
+            .unwrap_or(any_run);
+        left as f64 * rate
     });
     Some(cost.collect())
 }
