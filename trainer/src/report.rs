@@ -586,6 +586,53 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
     rows
 }
 
+/// Rows of the state-only table: every cell on this build's scene whose settings differ
+/// from the paper's protocol in `replay.demos` alone (`none` or `inferred`: no recorded
+/// action reaches the learner), beside its task and method's Table I cell (`recorded`).
+fn state_only_rows(cells: &[Cell]) -> Vec<[String; 6]> {
+    let current = acssil_core::env::SCENE_VERSION.to_string();
+    let too_few = "not resolved: needs 2 or more finished runs on each side";
+    cells
+        .iter()
+        .filter(|c| {
+            c.config.replay.demos != acssil_core::config::DemoReplay::Recorded
+                && c.varies_only("replay.demos")
+                && c.scene == current
+                && !c.finals().is_empty()
+        })
+        .map(|c| {
+            let demos = c.config.replay.demos.name();
+            let recorded = table_cell(cells, c.task, c.method);
+            let (ours, theirs) = (c.finals(), recorded.map(Cell::finals).unwrap_or_default());
+            let (difference, verdict) = if theirs.is_empty() {
+                ("—".to_string(), "not resolved: no recorded run".to_string())
+            } else {
+                let interval = difference_interval(&ours, &theirs, &format!("state-only {}", c.label));
+                let mut text = format!("{:+.2}", mean(&ours) - mean(&theirs));
+                if let Some((lo, hi)) = interval {
+                    let _ = write!(text, " [{lo:+.2}, {hi:+.2}]");
+                }
+                let verdict = sign_verdict(
+                    interval,
+                    "state-only above recorded",
+                    "state-only below recorded",
+                    "level: the interval holds 0",
+                    too_few,
+                );
+                (text, verdict)
+            };
+            [
+                c.task.to_string(),
+                format!("{} ({demos})", c.method),
+                recorded.map_or_else(|| "not run".to_string(), cell_summary),
+                cell_summary(c),
+                difference,
+                verdict,
+            ]
+        })
+        .collect()
+}
+
 fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figures: &[(String, String)]) -> String {
     let mut md = String::new();
     let roots_text = roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(" ");
@@ -701,6 +748,22 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
     let _ = writeln!(md, "|---|---|---|---|");
     for [claim, paper, ours, verdict] in claims(cells) {
         let _ = writeln!(md, "| {claim} | {paper} | {ours} | {verdict} |");
+    }
+    let state_only = state_only_rows(cells);
+    if !state_only.is_empty() {
+        let _ = writeln!(md, "\n## State-only vs action-based, same method\n");
+        let _ = writeln!(
+            md,
+            "Each cell whose settings differ from the paper's protocol in `replay.demos` alone, so that no recorded \
+             demo action reaches its learner (`none`: the agent's own episodes only; `inferred`: the demos with the \
+             inverse-dynamics model's actions), beside the same task and method under `recorded` (its Table I cell). \
+             Difference: state-only minus recorded, with the 95% bootstrap interval of the difference of means.\n"
+        );
+        let _ = writeln!(md, "| task | method | recorded | state-only | difference | verdict |");
+        let _ = writeln!(md, "|---|---|---|---|---|---|");
+        for [task, method, recorded, ours, difference, verdict] in state_only {
+            let _ = writeln!(md, "| {task} | {method} | {recorded} | {ours} | {difference} | {verdict} |");
+        }
     }
     let _ = writeln!(md, "\n## Aggregates (rliable)\n");
     let _ = writeln!(

@@ -168,3 +168,70 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("is not a folder"));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn state_only_cells_stand_beside_their_recorded_cell_with_a_worked_difference() {
+    let root = created_dir("state-only");
+    let runs = root.join("runs");
+    let inferred = "[replay]\ndemos = \"inferred\"\n";
+    for seed in [1, 2] {
+        run(&runs, "needle-regrasp/dex-recorded", "needle-regrasp", "dex", seed, "", 1.0, true);
+        run(&runs, "needle-regrasp/dex-inferred", "needle-regrasp", "dex", seed, inferred, 0.0, true);
+        run(&runs, "needle-regrasp/col-recorded", "needle-regrasp", "col", seed, "", 1.0, true);
+    }
+    run(&runs, "needle-regrasp/col-inferred", "needle-regrasp", "col", 1, inferred, 0.0, true);
+    run(&runs, "needle-regrasp/col-inferred", "needle-regrasp", "col", 2, inferred, 1.0, true);
+    // Another setting besides replay.demos: not a same-method comparison, so not a row.
+    run(
+        &runs,
+        "needle-regrasp/col-inferred-k7",
+        "needle-regrasp",
+        "col",
+        1,
+        &format!("{inferred}[ssil]\nk_neighbours = 7\n"),
+        1.0,
+        true,
+    );
+    // No recorded cell of its task and method; and a single state-only run.
+    run(&runs, "needle-regrasp/awac-inferred", "needle-regrasp", "awac", 1, inferred, 0.5, true);
+    run(
+        &runs,
+        "needle-regrasp/ac-ssil-none",
+        "needle-regrasp",
+        "ac-ssil",
+        1,
+        "[replay]\ndemos = \"none\"\n",
+        0.0,
+        true,
+    );
+    run(&runs, "needle-regrasp/ac-ssil-recorded", "needle-regrasp", "ac-ssil", 1, "", 1.0, true);
+
+    let out = root.join("report");
+    let o = report(&[&runs], &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let section = md.split("## State-only vs action-based, same method").nth(1).expect("no state-only section");
+    let section = section.split("\n## ").next().unwrap();
+    let row = |method: &str| {
+        section
+            .lines()
+            .find(|l| l.starts_with(&format!("| needle-regrasp | {method} |")))
+            .unwrap_or_else(|| panic!("no {method} row in {section}"))
+            .to_string()
+    };
+    // DEX: 0, 0 against 1, 1: every resample's difference is -1.
+    let dex = row("dex (inferred)");
+    assert!(
+        dex.contains("| 1.00 ± 0.00 [1.00, 1.00] (2) | 0.00 ± 0.00 [0.00, 0.00] (2) | -1.00 [-1.00, -1.00] |"),
+        "{dex}"
+    );
+    assert!(dex.ends_with("| state-only below recorded |"), "{dex}");
+    // CoL: 0, 1 against 1, 1: the state-only side resamples to means 0, 0.5, 1 (1/4, 1/2,
+    // 1/4 of the time), so the difference's 2.5th and 97.5th percentiles are -1 and 0.
+    let col = row("col (inferred)");
+    assert!(col.contains("| -0.50 [-1.00, +0.00] | level: the interval holds 0 |"), "{col}");
+    assert_eq!(section.matches("| col (inferred) |").count(), 1, "the K = 7 cell is not a same-method row: {section}");
+    assert!(row("awac (inferred)").contains("| not run | 0.50 (1) | — | not resolved: no recorded run |"));
+    assert!(row("ac-ssil (none)").contains("| 1.00 (1) | 0.00 (1) | -1.00 | not resolved: needs 2 or more"));
+    assert!(!section.contains("(recorded) |"), "recorded cells are not state-only rows: {section}");
+}
