@@ -313,11 +313,11 @@ fn last_step(dir: &Path) -> Option<u64> {
     text.lines().rev().find_map(|l| l.split(',').next()?.parse().ok())
 }
 
-/// Core-seconds per env step that a run folder's metrics.csv records: each train row's
+/// The core-seconds and env steps a run folder's metrics.csv records: each train row's
 /// rollouts (its steps at perf/env_steps_per_s) and updates (its episodes past the seed
 /// phase times `updates_per_episode`, at perf/update_steps_per_s). Evaluations are not timed
 /// there, so this is a floor; it ranks runs, which is all `--order cheapest` needs.
-fn seconds_per_step(dir: &Path, config: &Config) -> Option<f64> {
+fn timed_steps(dir: &Path, config: &Config) -> Option<(f64, u64)> {
     let text = std::fs::read_to_string(dir.join("metrics.csv")).ok()?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next()?.split(',').collect();
@@ -346,7 +346,7 @@ fn seconds_per_step(dir: &Path, config: &Config) -> Option<f64> {
         steps += s - prev_step;
         (prev_step, prev_episode) = (s, e);
     }
-    (steps > 0 && seconds > 0.0).then(|| seconds / steps as f64)
+    (steps > 0 && seconds > 0.0).then_some((seconds, steps))
 }
 
 /// Steps each run has to go.
@@ -366,13 +366,20 @@ fn steps_left(grid: &Grid, states: &[RunState]) -> Vec<u64> {
 }
 
 /// Each run's estimated core-seconds left: its steps to go at the rate its grid's own runs
-/// of the same task and method record (else of the same method, else of any run). None
-/// while no run of the grid has recorded its speed: an estimate from nothing would mislead.
+/// of the same task and method record (else of the same method, else of any run): their
+/// seconds over their steps, so that a run 1K steps in counts for 1K steps, not for a run.
+/// None while no run of the grid has recorded its speed: an estimate from nothing would mislead.
 fn seconds_left(grid: &Grid, states: &[RunState]) -> Option<Vec<f64>> {
-    let rates: Vec<Option<f64>> = grid.cells.iter().map(|c| seconds_per_step(&c.dir, &c.config)).collect();
+    let timed: Vec<Option<(f64, u64)>> = grid.cells.iter().map(|c| timed_steps(&c.dir, &c.config)).collect();
     let mean_rate = |keep: &dyn Fn(&Cell) -> bool| {
-        let v: Vec<f64> = grid.cells.iter().zip(&rates).filter(|(c, _)| keep(c)).filter_map(|(_, r)| *r).collect();
-        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        let (seconds, steps) = grid
+            .cells
+            .iter()
+            .zip(&timed)
+            .filter(|(c, _)| keep(c))
+            .filter_map(|(_, t)| *t)
+            .fold((0.0, 0u64), |(s, n), (ds, dn)| (s + ds, n + dn));
+        (steps > 0).then(|| seconds / steps as f64)
     };
     let any_run = mean_rate(&|_| true)?;
     let left = steps_left(grid, states);
@@ -865,11 +872,11 @@ mod tests {
         };
         write(0, 1000.0, 400.0);
         write(3, 100.0, 40.0);
-        let rate = seconds_per_step(&grid.cells[0].dir, &grid.cells[0].config).unwrap();
-        assert!((rate - 0.002).abs() < 1e-12, "{rate}");
-        let rate = seconds_per_step(&grid.cells[3].dir, &grid.cells[3].config).unwrap();
-        assert!((rate - 0.02).abs() < 1e-12, "{rate}");
-        assert_eq!(seconds_per_step(&grid.cells[1].dir, &grid.cells[1].config), None, "no metrics.csv");
+        let (seconds, steps) = timed_steps(&grid.cells[0].dir, &grid.cells[0].config).unwrap();
+        assert!((seconds - 4.0).abs() < 1e-12 && steps == 2000, "{seconds} {steps}");
+        let (seconds, steps) = timed_steps(&grid.cells[3].dir, &grid.cells[3].config).unwrap();
+        assert!((seconds - 40.0).abs() < 1e-12 && steps == 2000, "{seconds} {steps}");
+        assert_eq!(timed_steps(&grid.cells[1].dir, &grid.cells[1].config), None, "no metrics.csv");
 
         // CoL s2 has 100 steps left (2 s), Base AC 2,000 each (4 s), CoL s1 2,000 at CoL's rate (40 s).
         let states = [
@@ -890,6 +897,25 @@ mod tests {
         let bare = Grid::parse(text, Path::new("order.toml"), Some(&out)).unwrap();
         assert_eq!(seconds_left(&bare, &states), None, "no speed recorded: no estimate");
         assert_eq!(ordered(&bare, &states, Order::Cheapest), [3, 0, 1, 2]);
+
+        // Rates weigh by steps: Base AC s1's 2,000 steps in 4 s and s2's first 1,000 (the seed
+        // phase, 1 s) give 5 s over 3,000 steps, where the mean of the two rates (0.002 and
+        // 0.001) would give 0.0015 a step.
+        let text = "out = \"x\"\nsteps = 2000\n[[cells]]\ntasks = [\"needle-pick\"]\nmethods = [\"base-ac\"]\nseeds = [1, 2, 3]\n";
+        let grid = Grid::parse(text, Path::new("order.toml"), Some(&out)).unwrap();
+        write(0, 1000.0, 400.0); // the first grid's base-ac/s1 folder is this grid's too
+        std::fs::create_dir_all(&grid.cells[1].dir).unwrap();
+        std::fs::write(
+            grid.cells[1].dir.join("metrics.csv"),
+            format!("{header}\n1000,20,train,0,,,,,,,0.0,1000,0.0\n"),
+        )
+        .unwrap();
+        let states =
+            [RunState::Finished, RunState::Interrupted { step: 1000 }, RunState::Unstarted { leftovers: false }];
+        let cost = seconds_left(&grid, &states).unwrap();
+        let rate = 5.0 / 3000.0;
+        assert!((cost[1] - 1000.0 * rate).abs() < 1e-9 && (cost[2] - 2000.0 * rate).abs() < 1e-9, "{cost:?}");
+        let _ = std::fs::remove_dir_all(&out);
     }
 
     #[test]
