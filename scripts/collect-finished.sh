@@ -24,18 +24,20 @@ done
 echo "collected $collected run(s)"
 [ "$collected" -gt 0 ] || exit 0
 "$bin" report results/needle-pick results/gauze-retrieve results/peg-transfer results/needle-regrasp --out results/report
-# README's Table I is the report's, copied block for block.
+# README's Table I and state-only table are the report's, copied block for block.
 python3 - <<'PY'
 import re
-def table(text):
-    m = re.search(r"^\| task \| base-ac.*?\n(?=[^|]|\Z)", text, re.S | re.M)
+def table(text, head, name):
+    m = re.search(r"^\| " + re.escape(head) + r".*?\n(?=[^|]|\Z)", text, re.S | re.M)
     if not m:
-        raise SystemExit("no Table I block")
+        raise SystemExit(f"no {name} block")
     return m
 report = open("results/report/report.md").read()
 readme = open("README.md").read()
-new, old = table(report).group(0), table(readme)
-open("README.md", "w").write(readme[: old.start()] + new + readme[old.end() :])
+for head, name in [("task | base-ac", "Table I"), ("task | method | recorded | state-only", "state-only")]:
+    new, old = table(report, head, name).group(0), table(readme, head, name)
+    readme = readme[: old.start()] + new + readme[old.end() :]
+open("README.md", "w").write(readme)
 PY
 # shellcheck disable=SC2046 # one argument per run folder
 python3 scripts/results-table.py --readme results/README.md $(ls -d results/*/*/s* | grep -v "scene-v\|reference\|external\|bench")
