@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Collects every finished run under runs/ that results/ does not hold yet, through
-# scripts/collect-run.sh, then rebuilds results/report, README's Table I and results/README's
-# table. A grid's runs finish one by one; this is the step to run after each batch of them.
+# scripts/collect-run.sh, then rebuilds results/report, README's Table I, aggregates and
+# state-only table, and results/README's tables. A grid's runs finish one by one; this is the
+# step to run after each batch of them.
 #
 # usage: scripts/collect-finished.sh [CORE]
 # ACSSIL (default target/release/acssil) names the binary, as for collect-run.sh.
@@ -24,7 +25,7 @@ done
 echo "collected $collected run(s)"
 [ "$collected" -gt 0 ] || exit 0
 "$bin" report results/needle-pick results/gauze-retrieve results/peg-transfer results/needle-regrasp --out results/report
-# README's Table I and state-only table are the report's, copied block for block.
+# README's Table I, aggregates and state-only table are the report's, copied block for block.
 python3 - <<'PY'
 import re
 def table(text, head, name):
@@ -34,7 +35,11 @@ def table(text, head, name):
     return m
 report = open("results/report/report.md").read()
 readme = open("README.md").read()
-for head, name in [("task | base-ac", "Table I"), ("task | method | recorded | state-only", "state-only")]:
+for head, name in [
+    ("task | base-ac", "Table I"),
+    ("method | tasks | runs | IQM", "aggregates"),
+    ("task | method | recorded | state-only", "state-only"),
+]:
     new, old = table(report, head, name).group(0), table(readme, head, name)
     readme = readme[: old.start()] + new + readme[old.end() :]
 open("README.md", "w").write(readme)
