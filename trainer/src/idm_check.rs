@@ -38,6 +38,10 @@ struct Check {
     demo_episodes: usize,
     /// (env step, mean absolute change of the demo labels) at each relabelling the run logged.
     relabel_change: Vec<(u64, f64)>,
+    /// (env step, the model's regression loss on the agent's own transitions) as logged: how
+    /// invertible the agent's transitions were (an agent pressing its arms against a bound
+    /// gives actions its states cannot tell apart).
+    model_loss: Vec<(u64, f64)>,
 }
 
 pub fn run(args: IdmCheckArgs) -> anyhow::Result<()> {
@@ -55,6 +59,7 @@ pub fn run(args: IdmCheckArgs) -> anyhow::Result<()> {
                     "report": c.in_use,
                 },
                 "relabel_change": c.relabel_change,
+                "model_loss": c.model_loss,
             })
         );
         return Ok(());
@@ -97,11 +102,19 @@ pub fn run(args: IdmCheckArgs) -> anyhow::Result<()> {
             last.0
         );
     }
+    if let (Some(first), Some(last)) = (c.model_loss.first(), c.model_loss.last()) {
+        let mean = c.model_loss.iter().map(|(_, l)| l).sum::<f64>() / c.model_loss.len() as f64;
+        println!(
+            "  the model's loss on the agent's own transitions {:.4} at step {}, {:.4} at step {}, {mean:.4} over the run",
+            first.1, first.0, last.1, last.0
+        );
+    }
     Ok(())
 }
 
-/// idm.csv's (step, idm/relabel_change) where a window relabelled.
-fn relabel_changes(dir: &std::path::Path) -> anyhow::Result<Vec<(u64, f64)>> {
+/// idm.csv's (step, value) of one column, at the rows that logged it (idm/relabel_change
+/// where a window relabelled, idm/loss where the model trained).
+fn idm_series(dir: &std::path::Path, column: &str) -> anyhow::Result<Vec<(u64, f64)>> {
     let path = dir.join("idm.csv");
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
@@ -109,11 +122,11 @@ fn relabel_changes(dir: &std::path::Path) -> anyhow::Result<Vec<(u64, f64)>> {
     let col = |name: &str| {
         header.iter().position(|h| *h == name).with_context(|| format!("{} has no {name} column", path.display()))
     };
-    let (step, change) = (col("step")?, col("idm/relabel_change")?);
+    let (step, value) = (col("step")?, col(column)?);
     Ok(lines
         .filter_map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            Some((f.get(step)?.parse().ok()?, f.get(change)?.parse().ok()?))
+            Some((f.get(step)?.parse().ok()?, f.get(value)?.parse().ok()?))
         })
         .collect())
 }
@@ -191,6 +204,7 @@ fn check(args: &IdmCheckArgs) -> anyhow::Result<Check> {
         in_use_source: source,
         demo_episodes_held: held.len(),
         demo_episodes: set.episodes,
-        relabel_change: relabel_changes(&args.run)?,
+        relabel_change: idm_series(&args.run, "idm/relabel_change")?,
+        model_loss: idm_series(&args.run, "idm/loss")?,
     })
 }

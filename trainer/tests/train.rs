@@ -488,6 +488,19 @@ fn inferred_demos_resume_exactly_and_never_read_an_action() {
     assert_eq!(v["labels_in_use"]["report"]["transitions"].as_u64(), Some(200));
     let relabels = v["relabel_change"].as_array().unwrap();
     assert!(!relabels.is_empty() && relabels.iter().all(|r| r[1].as_f64().unwrap() >= 0.0), "{relabels:?}");
+    // The model's loss, row for row as idm.csv logged it.
+    let idm_csv = std::fs::read_to_string(a.join("idm.csv")).unwrap();
+    let logged: Vec<(u64, f64)> = idm_csv
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((f[0].parse().ok()?, f[2].parse().ok()?))
+        })
+        .collect();
+    let reported: Vec<(u64, f64)> =
+        v["model_loss"].as_array().unwrap().iter().map(|r| (r[0].as_u64().unwrap(), r[1].as_f64().unwrap())).collect();
+    assert!(!logged.is_empty() && reported == logged, "{reported:?} vs idm.csv {logged:?}");
 
     let refused = |args: &[&str], needle: &str| {
         let o = acssil(args);
