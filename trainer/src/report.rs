@@ -392,6 +392,15 @@ fn fmt_summary(v: &[f64], interval: Option<(f64, f64)>) -> String {
     }
 }
 
+/// `+0.25 [-0.00, +0.50]`: mean(x) - mean(y), and its interval where there is one.
+fn fmt_difference(x: &[f64], y: &[f64], interval: Option<(f64, f64)>) -> String {
+    let mut text = format!("{:+.2}", mean(x) - mean(y));
+    if let Some((lo, hi)) = interval {
+        let _ = write!(text, " [{lo:+.2}, {hi:+.2}]");
+    }
+    text
+}
+
 /// A cell's finished runs summarised, with the interval seeded by the cell's label.
 fn cell_summary(c: &Cell) -> String {
     let finals = c.finals();
@@ -471,10 +480,7 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
         let diff = difference_interval(&ours, &base, &format!("claim lift {task}"));
         let mut text = format!("Base AC {} → AC-SSIL {}", summary(task, Method::BaseAc), summary(task, Method::AcSsil));
         if !ours.is_empty() && !base.is_empty() {
-            let _ = write!(text, "; difference {:+.2}", mean(&ours) - mean(&base));
-            if let Some((lo, hi)) = diff {
-                let _ = write!(text, " [{lo:+.2}, {hi:+.2}]");
-            }
+            let _ = write!(text, "; difference {}", fmt_difference(&ours, &base, diff));
         }
         let verdict = sign_verdict(
             diff,
@@ -563,10 +569,7 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
     let demo_verdict = match (fewest, most) {
         (Some(a), Some(b)) if demos.len() >= 2 => {
             let diff = difference_interval(&b.finals(), &a.finals(), "claim demos");
-            let _ = write!(demo_text, "; most − fewest {:+.2}", mean(&b.finals()) - mean(&a.finals()));
-            if let Some((lo, hi)) = diff {
-                let _ = write!(demo_text, " [{lo:+.2}, {hi:+.2}]");
-            }
+            let _ = write!(demo_text, "; most − fewest {}", fmt_difference(&b.finals(), &a.finals(), diff));
             sign_verdict(
                 diff,
                 "holds: the most demos beat the fewest",
@@ -608,10 +611,7 @@ fn state_only_rows(cells: &[Cell]) -> Vec<[String; 6]> {
                 ("—".to_string(), "not resolved: no recorded run".to_string())
             } else {
                 let interval = difference_interval(&ours, &theirs, &format!("state-only {}", c.label));
-                let mut text = format!("{:+.2}", mean(&ours) - mean(&theirs));
-                if let Some((lo, hi)) = interval {
-                    let _ = write!(text, " [{lo:+.2}, {hi:+.2}]");
-                }
+                let text = fmt_difference(&ours, &theirs, interval);
                 let verdict = sign_verdict(
                     interval,
                     "state-only above recorded",
