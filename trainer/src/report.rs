@@ -458,6 +458,9 @@ fn demos_name(n: usize) -> String {
     }
 }
 
+/// The verdict of a difference with fewer than two finished runs on a side.
+const TOO_FEW: &str = "not resolved: needs 2 or more finished runs on each side";
+
 /// What an interval of a difference says: above zero, below it, or neither.
 fn sign_verdict(interval: Option<(f64, f64)>, above: &str, below: &str, neither: &str, short: &str) -> String {
     match interval {
@@ -473,7 +476,6 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
     let finals = |t: Task, m: Method| table_cell(cells, t, m).map(Cell::finals).unwrap_or_default();
     // The same text and interval as the cell's Table I entry.
     let summary = |t: Task, m: Method| table_cell(cells, t, m).map_or_else(|| "not run".to_string(), cell_summary);
-    let too_few = "not resolved: needs 2 or more finished runs on each side";
     let mut rows = Vec::new();
     for (task, paper) in [(Task::PegTransfer, "0.81 → 0.94"), (Task::NeedleRegrasp, "0.02 → 0.83")] {
         let (ours, base) = (finals(task, Method::AcSsil), finals(task, Method::BaseAc));
@@ -487,7 +489,7 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
             "holds: the lift's interval is above 0",
             "contradicted: AC-SSIL is below Base AC",
             "not shown: the lift's interval holds 0",
-            too_few,
+            TOO_FEW,
         );
         rows.push([format!("AC-SSIL lifts {task} over Base AC"), paper.to_string(), text, verdict]);
     }
@@ -507,7 +509,7 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
             .collect::<Vec<_>>()
             .join(", ");
         if pairs.is_empty() {
-            rows.push([format!("AC-SSIL on par with or above {m}"), paper, "not run".into(), too_few.into()]);
+            rows.push([format!("AC-SSIL on par with or above {m}"), paper, "not run".into(), TOO_FEW.into()]);
             continue;
         }
         let p = probability_of_improvement(&pairs);
@@ -575,7 +577,7 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
                 "holds: the most demos beat the fewest",
                 "contradicted: the fewest demos do better",
                 "not shown: the difference's interval holds 0",
-                too_few,
+                TOO_FEW,
             )
         }
         _ => "not resolved: fewer than two demo amounts run".to_string(),
@@ -594,7 +596,6 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
 /// action reaches the learner), beside its task and method's Table I cell (`recorded`).
 fn state_only_rows(cells: &[Cell]) -> Vec<[String; 6]> {
     let current = acssil_core::env::SCENE_VERSION.to_string();
-    let too_few = "not resolved: needs 2 or more finished runs on each side";
     cells
         .iter()
         .filter(|c| {
@@ -617,7 +618,7 @@ fn state_only_rows(cells: &[Cell]) -> Vec<[String; 6]> {
                     "state-only above recorded",
                     "state-only below recorded",
                     "level: the interval holds 0",
-                    too_few,
+                    TOO_FEW,
                 );
                 (text, verdict)
             };
