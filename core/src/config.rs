@@ -417,6 +417,10 @@ pub struct IdmConfig {
     pub updates_per_episode: usize,
     /// The demo episodes still in the buffer are re-labelled every this many episodes.
     pub relabel_every_episodes: u64,
+    /// Leave out of the loss each motion component whose wrist ended on a face of its reach
+    /// box while the action pushed past it: the states show only part of such a motion, so
+    /// its action cannot be read from them (`Task::wrist_reach`).
+    pub mask_clamped: bool,
 }
 
 impl Default for IdmConfig {
@@ -429,6 +433,7 @@ impl Default for IdmConfig {
             pretrain_updates: 1000,
             updates_per_episode: 10,
             relabel_every_episodes: 10,
+            mask_clamped: false,
         }
     }
 }

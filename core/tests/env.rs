@@ -147,6 +147,31 @@ fn action_scaling_matches_surrol() {
     assert!((o[0] - 2.48).abs() < 1e-5, "x clipped at 2.48, got {}", o[0]);
 }
 
+/// `Task::wrist_reach` is the scene's clamp: on every task and arm, a motion pushed past each
+/// face of the box ends on that face, in the observation's psm<i>.x, .y, .z.
+#[test]
+fn wrist_reach_is_where_each_scene_stops_the_wrist() {
+    for task in Task::ALL {
+        for (arm, (lo, hi)) in task.wrist_reach().into_iter().enumerate() {
+            for axis in 0..3 {
+                for (sign, face) in [(-1.0f32, lo[axis]), (1.0, hi[axis])] {
+                    let mut env = Env::new(task);
+                    env.reset(3);
+                    let mut action = vec![0.0; task.act_dim()];
+                    action[5 * arm + axis] = sign;
+                    // 0.05 a step: 20 steps (1.0) cross every box here (0.54 at the widest).
+                    for _ in 0..20 {
+                        env.step(&action).unwrap();
+                    }
+                    let o = env.scene().unwrap().observe().observation;
+                    let at = o[7 * arm + axis];
+                    assert!((at - face).abs() < 1e-5, "{task} arm {arm} axis {axis} {sign}: at {at}, face {face}");
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn gauze_ignores_yaw_and_regrasp_uses_pitch() {
     let mut env = Env::new(Task::GauzeRetrieve);

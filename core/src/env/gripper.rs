@@ -28,8 +28,18 @@ const FINGER_PROBES: usize = 9;
 pub const TOUCH_DISTANCE: f32 = 0.0005;
 /// 1 action unit = 1 cm real.
 pub const ACTION_SCALE: f32 = 0.01 * SCALING;
+/// How far past its workspace a wrist may be commanded, below and above (SurRoL clips the
+/// target, not the action).
+const REACH_MARGIN_LO: Vec3 = Vec3::new(0.02, 0.02, 0.0);
+const REACH_MARGIN_HI: Vec3 = Vec3::new(0.02, 0.02, 0.08);
 const YAW_PER_UNIT: f32 = 30.0 * core::f32::consts::PI / 180.0;
 const PITCH_PER_UNIT: f32 = 15.0 * core::f32::consts::PI / 180.0;
+
+/// The box a wrist's commanded target is clamped into, for its workspace (lo, hi): a motion
+/// that would leave it ends on its face.
+pub fn reach(workspace: (Vec3, Vec3)) -> (Vec3, Vec3) {
+    (workspace.0 - REACH_MARGIN_LO, workspace.1 + REACH_MARGIN_HI)
+}
 
 /// Which rotational degree of freedom the action's 4th value drives.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -157,10 +167,8 @@ impl Psm {
 
     /// Takes a clipped action [dx, dy, dz, dθ, jaw] and sets this step's motion target.
     pub fn command(&mut self, a: &[f32]) {
-        let margin_lo = Vec3::new(0.02, 0.02, 0.0);
-        let margin_hi = Vec3::new(0.02, 0.02, 0.08);
-        let target = (self.pos + ACTION_SCALE * Vec3::new(a[0], a[1], a[2]))
-            .clamp(self.ws_lo - margin_lo, self.ws_hi + margin_hi);
+        let (lo, hi) = reach((self.ws_lo, self.ws_hi));
+        let target = (self.pos + ACTION_SCALE * Vec3::new(a[0], a[1], a[2])).clamp(lo, hi);
         let to_angle = match self.mode {
             RotMode::Yaw => wrap_angle(self.angle + a[3] * YAW_PER_UNIT),
             RotMode::Pitch { .. } => wrap_angle(self.angle + a[3] * PITCH_PER_UNIT)

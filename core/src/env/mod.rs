@@ -108,6 +108,15 @@ impl Task {
         }
     }
 
+    /// Per arm, the box its wrist (observation values psm<i>.x, .y, .z) is held in: a commanded
+    /// motion past a face ends on it, and moves less than it asked (`gripper::reach`).
+    pub fn wrist_reach(self) -> Vec<(glam::Vec3, glam::Vec3)> {
+        match self {
+            Task::NeedleRegrasp => (0..2).map(|arm| gripper::reach(needle_regrasp::workspace(arm))).collect(),
+            _ => vec![gripper::reach(needle_pick::workspace())],
+        }
+    }
+
     /// The observation layout, one name per value (written into demo metadata).
     pub fn observation_layout(self) -> Vec<String> {
         let arm = |i: usize| ["x", "y", "z", "roll", "pitch", "yaw", "jaw"].map(|c| format!("psm{i}.{c}")).to_vec();

@@ -16,6 +16,7 @@
 //! sign is least certain.
 
 use candle_core::{Device, Tensor, Var};
+use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use crate::config::IdmConfig;
@@ -54,6 +55,18 @@ fn jaw_readings(task: Task) -> Vec<usize> {
         .collect()
 }
 
+/// Where each arm's psm<i>.x sits in the observation (.y and .z follow it).
+fn wrist_readings(task: Task) -> Vec<usize> {
+    let layout = task.observation_layout();
+    (1..=task.arms())
+        .map(|arm| layout.iter().position(|name| *name == format!("psm{arm}.x")).expect("every arm has a position"))
+        .collect()
+}
+
+/// A wrist this close to a face of its reach box is on it (the scene's lerp to a clamped
+/// target lands within an ulp or two).
+const ON_FACE: f32 = 1e-5;
+
 /// A jaw reading scaled to [-1, 1]: closed -1, fully open 1.
 fn scaled_jaw(reading: f32) -> f32 {
     reading / JAW_OPEN * 2.0 - 1.0
@@ -75,6 +88,8 @@ pub struct InverseDynamics {
     pub opt: Adam,
     pub delta_norm: Normalizer,
     jaws: Vec<usize>,
+    /// Per arm, where psm<i>.x sits in the observation and the box its wrist is held in.
+    wrists: Vec<(usize, (Vec3, Vec3))>,
     /// Its own stream: initial weights, then minibatches.
     pub rng: Rng32,
 }
@@ -100,6 +115,7 @@ impl InverseDynamics {
             net,
             delta_norm: Normalizer::new(o),
             jaws: jaw_readings(task),
+            wrists: wrist_readings(task).into_iter().zip(task.wrist_reach()).collect(),
             rng,
             device,
         })
@@ -142,6 +158,26 @@ impl InverseDynamics {
         actions.iter().enumerate().map(|(i, &v)| if jaws.contains(&(i % a)) { jaw_sign(v) } else { v }).collect()
     }
 
+    /// Per (row, action value) of row-aligned batches of o' and actions: 0 where the action's
+    /// motion in one axis pushed past the face of the reach box its wrist ended on (the states
+    /// show only part of that motion), else 1. Jaws and rotations are always 1.
+    pub fn readable(&self, obs_next: &[f32], actions: &[f32]) -> Vec<f32> {
+        let (o, a) = (self.task.obs_dim(), self.task.act_dim());
+        let mut kept = vec![1.0; actions.len()];
+        for ((s2, act), row) in obs_next.chunks_exact(o).zip(actions.chunks_exact(a)).zip(kept.chunks_exact_mut(a)) {
+            for (arm, &(x, (lo, hi))) in self.wrists.iter().enumerate() {
+                for axis in 0..3 {
+                    let (at, push) = (s2[x + axis], act[5 * arm + axis]);
+                    let clamped = (push < 0.0 && at <= lo[axis] + ON_FACE) || (push > 0.0 && at >= hi[axis] - ON_FACE);
+                    if clamped {
+                        row[5 * arm + axis] = 0.0;
+                    }
+                }
+            }
+        }
+        kept
+    }
+
     /// tanh(f(o, o')) for row-aligned batches, flat [N, A].
     pub fn predict(&self, obs: &[f32], obs_next: &[f32]) -> Result<Vec<f32>> {
         let n = obs.len() / self.task.obs_dim();
@@ -171,7 +207,14 @@ impl InverseDynamics {
         let x = Tensor::from_vec(self.inputs(&obs, &next), (n, self.input_dim()), &self.device)?;
         let target = Tensor::from_slice(&target_rows, (n, a), &self.device)?;
         let out = self.net.forward(&x)?.tanh()?;
-        let loss = (&out - &target)?.sqr()?.mean_all()?;
+        let squared = (&out - &target)?.sqr()?;
+        let loss = if self.cfg.mask_clamped {
+            let kept = self.readable(&next, &actions);
+            let count = kept.iter().sum::<f32>().max(1.0);
+            (squared * Tensor::from_vec(kept, (n, a), &self.device)?)?.sum_all()?.affine(1.0 / count as f64, 0.0)?
+        } else {
+            squared.mean_all()?
+        };
         let value = finite("inverse-dynamics loss", loss.to_scalar::<f32>()?, env_step)?;
         self.opt.step(&loss.backward()?)?;
         let predicted: Vec<f32> = out.flatten_all()?.to_vec1()?;
@@ -502,6 +545,79 @@ mod tests {
         }
         assert!((report.mae[0] - 0.2 * 10.0 / 50.0).abs() < 1e-6);
         assert!((report.jaw_sign_right - 49.0 / 50.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn readable_marks_motions_pushed_past_the_reach_box() {
+        let task = Task::NeedleRegrasp;
+        let idm = InverseDynamics::new(task, &small(), 1).unwrap();
+        let reach = task.wrist_reach();
+        let (lo1, hi1, lo2) = (reach[0].0, reach[0].1, reach[1].0);
+        let mut s2 = vec![0.0f32; task.obs_dim()];
+        // psm1 on its x maximum, in the middle of y and z; psm2 on its z minimum.
+        s2[0..3].copy_from_slice(&[hi1.x, (lo1.y + hi1.y) / 2.0, (lo1.z + hi1.z) / 2.0]);
+        let mid2 = (lo2 + reach[1].1) / 2.0;
+        s2[7..10].copy_from_slice(&[mid2.x, mid2.y, lo2.z]);
+        let pushing = [0.5, 1.0, -1.0, 1.0, -1.0, 1.0, 0.0, -0.2, 1.0, 1.0];
+        assert_eq!(
+            idm.readable(&s2, &pushing),
+            vec![0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 1.0],
+            "psm1 pushing +x on its x maximum, psm2 pushing -z on its z minimum"
+        );
+        let pulling = [-0.5, 1.0, -1.0, 1.0, -1.0, 1.0, 0.0, 0.2, 1.0, 1.0];
+        assert_eq!(idm.readable(&s2, &pulling), vec![1.0; 10], "moving off a face is a whole motion");
+    }
+
+    /// A toy world whose wrist is held in NeedlePick's reach box, starting near its x minimum
+    /// so that random actions often push past it: there the states show only part of the
+    /// motion. Learnt with those components masked, the model reads the whole motions better
+    /// than learnt from every component.
+    #[test]
+    fn masking_clamped_motions_reads_the_whole_ones_better() {
+        let task = Task::NeedlePick;
+        let (lo, hi) = task.wrist_reach()[0];
+        let episode = |rng: &mut Rng32| {
+            let mut ep = toy_episode(rng);
+            let mut p = Vec3::new(lo.x + rng.uniform(0.0, 0.1), (lo.y + hi.y) / 2.0, (lo.z + hi.z) / 2.0);
+            for t in 0..=T {
+                ep.obs[t * 19..t * 19 + 3].copy_from_slice(&p.to_array());
+                if t < T {
+                    let a = &ep.actions[t * 5..t * 5 + 3];
+                    p = (p + 0.05 * Vec3::new(a[0], a[1], a[2])).clamp(lo, hi);
+                }
+            }
+            ep
+        };
+        let mut rng = Rng32::from_seed(11);
+        let episodes: Vec<Episode> = (0..200).map(|_| episode(&mut rng)).collect();
+        let test = episode(&mut Rng32::from_seed(99));
+        let o = 19;
+        let (test_obs, test_next) = (&test.obs[..T * o], &test.obs[o..]);
+        let learnt_error = |mask_clamped: bool| {
+            let mut idm = InverseDynamics::new(task, &IdmConfig { mask_clamped, ..small() }, 3).unwrap();
+            let mut replay = Replay::new(task, 200 * T);
+            let mut rng = Rng32::from_seed(5);
+            for ep in &episodes {
+                idm.observe(ep);
+                replay.store(ep, &mut rng);
+            }
+            for _ in 0..1500 {
+                idm.train_step(&replay, 0).unwrap();
+            }
+            let got = idm.predict(test_obs, test_next).unwrap();
+            let kept = idm.readable(test_next, &test.actions);
+            let (mut error, mut n) = (0.0, 0.0);
+            for i in (0..T * 5).filter(|i| i % 5 == 0 && kept[*i] == 1.0) {
+                error += (got[i] - test.actions[i]).abs();
+                n += 1.0;
+            }
+            (error / n, T as f32 - n)
+        };
+        let (masked, clamped) = learnt_error(true);
+        let (unmasked, _) = learnt_error(false);
+        assert!(clamped >= 5.0, "the test episode pushes past x's minimum {clamped} times");
+        // Seeded: 0.027 against 0.063 on the machine that wrote this.
+        assert!(masked < 0.6 * unmasked, "whole x motions read to {masked} masked, {unmasked} not");
     }
 
     #[test]
