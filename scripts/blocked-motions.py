@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """How often a policy commands a motion that does not happen: the share of (step, motion
 dimension) pairs of an `acssil eval --trace` file where |action| > THRESHOLD and the tip moved
-less than 1e-4 in that axis (pressed against the workspace's bound, the table or the object).
+less than 1e-4 in that axis: its wrist on a face of its reach box (`Task::wrist_reach`, the
+scene's clamp; nothing else stops a kinematic arm).
 Where a commanded motion moves nothing, the action cannot be read from the states, so an
 inverse-dynamics model learnt from such transitions labels demos worse (results/README.md,
 issue 32).

@@ -100,9 +100,13 @@ impl Cell {
 
     /// Only `key` (besides how-only settings) differs from the defaults.
     fn varies_only(&self, key: &str) -> bool {
-        self.settings
-            .iter()
-            .all(|s| s.starts_with(&format!("{key} =")) || HOW_ONLY.iter().any(|k| s.starts_with(&format!("{k} ="))))
+        self.settings_besides(key).is_empty()
+    }
+
+    /// The settings other than `key =` and the how-only ones, e.g. `idm.mask_clamped = true`.
+    fn settings_besides(&self, key: &str) -> Vec<&str> {
+        let is = |s: &str, k: &str| s.starts_with(&format!("{k} ="));
+        self.settings.iter().map(String::as_str).filter(|s| !is(s, key) && !HOW_ONLY.iter().any(|k| is(s, k))).collect()
     }
 
     fn revisions(&self) -> String {
@@ -600,12 +604,17 @@ fn state_only_rows(cells: &[Cell]) -> Vec<[String; 6]> {
         .iter()
         .filter(|c| {
             c.config.replay.demos != acssil_core::config::DemoReplay::Recorded
-                && c.varies_only("replay.demos")
+                && c.settings_besides("replay.demos").iter().all(|s| s.starts_with("idm."))
                 && c.scene == current
                 && !c.finals().is_empty()
         })
         .map(|c| {
-            let demos = c.config.replay.demos.name();
+            // The inverse-dynamics model's own settings (`inferred` only) name the row.
+            let demos = [c.config.replay.demos.name()]
+                .into_iter()
+                .chain(c.settings_besides("replay.demos"))
+                .collect::<Vec<_>>()
+                .join(", ");
             let recorded = table_cell(cells, c.task, c.method);
             let (ours, theirs) = (c.finals(), recorded.map(Cell::finals).unwrap_or_default());
             let (difference, verdict) = if theirs.is_empty() {
@@ -755,7 +764,8 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         let _ = writeln!(md, "\n## State-only vs action-based, same method\n");
         let _ = writeln!(
             md,
-            "Each cell whose settings differ from the paper's protocol in `replay.demos` alone, so that no recorded \
+            "Each cell whose settings differ from the paper's protocol in `replay.demos` alone (and, under `inferred`, \
+             the inverse-dynamics model's `idm.*` settings, named in the row), so that no recorded \
              demo action reaches its learner (`none`: the agent's own episodes only; `inferred`: the demos with the \
              inverse-dynamics model's actions), beside the same task and method under `recorded` (its Table I cell). \
              Difference: state-only minus recorded, with the 95% bootstrap interval of the difference of means.\n"

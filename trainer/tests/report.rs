@@ -192,6 +192,11 @@ fn state_only_cells_stand_beside_their_recorded_cell_with_a_worked_difference() 
         1.0,
         true,
     );
+    // The inverse-dynamics model's own settings keep a cell state-only: a row of its own, named.
+    for seed in [1, 2] {
+        let masked = format!("{inferred}[idm]\nmask_clamped = true\n");
+        run(&runs, "needle-regrasp/col-inferred-masked", "needle-regrasp", "col", seed, &masked, 1.0, true);
+    }
     // No recorded cell of its task and method; and a single state-only run.
     run(&runs, "needle-regrasp/awac-inferred", "needle-regrasp", "awac", 1, inferred, 0.5, true);
     run(
@@ -231,6 +236,8 @@ fn state_only_cells_stand_beside_their_recorded_cell_with_a_worked_difference() 
     let col = row("col (inferred)");
     assert!(col.contains("| -0.50 [-1.00, +0.00] | level: the interval holds 0 |"), "{col}");
     assert_eq!(section.matches("| col (inferred) |").count(), 1, "the K = 7 cell is not a same-method row: {section}");
+    let masked = row("col (inferred, idm.mask_clamped = true)");
+    assert!(masked.contains("| +0.00 [+0.00, +0.00] | level: the interval holds 0 |"), "{masked}");
     assert!(row("awac (inferred)").contains("| not run | 0.50 (1) | — | not resolved: no recorded run |"));
     assert!(row("ac-ssil (none)").contains("| 1.00 (1) | 0.00 (1) | -1.00 | not resolved: needs 2 or more"));
     assert!(!section.contains("(recorded) |"), "recorded cells are not state-only rows: {section}");
