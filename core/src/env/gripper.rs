@@ -28,8 +28,8 @@ const FINGER_PROBES: usize = 9;
 pub const TOUCH_DISTANCE: f32 = 0.0005;
 /// 1 action unit = 1 cm real.
 pub const ACTION_SCALE: f32 = 0.01 * SCALING;
-/// How far past its workspace a wrist may be commanded, below and above (SurRoL clips the
-/// target, not the action).
+/// How far past its workspace a wrist's target may go, below and above (the target is
+/// clamped, not the action).
 const REACH_MARGIN_LO: Vec3 = Vec3::new(0.02, 0.02, 0.0);
 const REACH_MARGIN_HI: Vec3 = Vec3::new(0.02, 0.02, 0.08);
 const YAW_PER_UNIT: f32 = 30.0 * core::f32::consts::PI / 180.0;
