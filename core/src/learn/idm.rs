@@ -45,21 +45,15 @@ pub struct IdmStats {
     pub jaw_sign_agreement: f32,
 }
 
-/// Where each arm's jaw reading sits in the observation (`Task::observation_layout`).
-fn jaw_readings(task: Task) -> Vec<usize> {
+/// Where each arm's reading `psm<i>.<value>` sits in the observation
+/// (`Task::observation_layout`): `jaw`, or `x` (its wrist's .y and .z follow it).
+fn arm_readings(task: Task, value: &str) -> Vec<usize> {
     let layout = task.observation_layout();
     (1..=task.arms())
         .map(|arm| {
-            layout.iter().position(|name| *name == format!("psm{arm}.jaw")).expect("every arm has a jaw reading")
+            let name = format!("psm{arm}.{value}");
+            layout.iter().position(|n| *n == name).unwrap_or_else(|| panic!("every arm reads {name}"))
         })
-        .collect()
-}
-
-/// Where each arm's psm<i>.x sits in the observation (.y and .z follow it).
-fn wrist_readings(task: Task) -> Vec<usize> {
-    let layout = task.observation_layout();
-    (1..=task.arms())
-        .map(|arm| layout.iter().position(|name| *name == format!("psm{arm}.x")).expect("every arm has a position"))
         .collect()
 }
 
@@ -114,8 +108,8 @@ impl InverseDynamics {
             opt: Adam::new(net.vars(), cfg.lr)?,
             net,
             delta_norm: Normalizer::new(o),
-            jaws: jaw_readings(task),
-            wrists: wrist_readings(task).into_iter().zip(task.wrist_reach()).collect(),
+            jaws: arm_readings(task, "jaw"),
+            wrists: arm_readings(task, "x").into_iter().zip(task.wrist_reach()).collect(),
             rng,
             device,
         })
