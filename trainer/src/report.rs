@@ -388,6 +388,22 @@ pub fn probability_of_improvement(pairs: &[(Vec<f64>, Vec<f64>)]) -> f64 {
 
 /// `0.40 ± 0.40 [0.00, 0.80] (3)`: mean ± std, the 95% interval of the mean, the run count;
 /// a single run is its value and count alone.
+/// P(AC-SSIL > m) over the tasks both have runs on (pairs of AC-SSIL's and m's finals), with
+/// its stratified bootstrap interval; None when every task has one run a side, which resamples
+/// to the point itself. One stream per method, so that the checklist and the aggregates table
+/// print the same interval for the same runs.
+fn improvement_over(pairs: &[(Vec<f64>, Vec<f64>)], m: Method) -> (f64, Option<(f64, f64)>) {
+    let p = probability_of_improvement(pairs);
+    let strata: Vec<Vec<f64>> = pairs.iter().flat_map(|(x, y)| [x.clone(), y.clone()]).collect();
+    if strata.iter().all(|s| s.len() == 1) {
+        return (p, None);
+    }
+    let poi = |s: &[Vec<f64>]| {
+        probability_of_improvement(&s.chunks(2).map(|p| (p[0].clone(), p[1].clone())).collect::<Vec<_>>())
+    };
+    (p, Some(bootstrap_ci(&strata, poi, &mut rng_for(&format!("improvement over {m}")))))
+}
+
 fn fmt_summary(v: &[f64], interval: Option<(f64, f64)>) -> String {
     match interval {
         Some((lo, hi)) => format!("{:.2} ± {:.2} [{lo:.2}, {hi:.2}] ({})", mean(v), std(v), v.len()),
@@ -516,15 +532,7 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
             rows.push([format!("AC-SSIL on par with or above {m}"), paper, "not run".into(), TOO_FEW.into()]);
             continue;
         }
-        let p = probability_of_improvement(&pairs);
-        let resampled = pairs.iter().any(|(x, y)| x.len() > 1 || y.len() > 1);
-        let interval = resampled.then(|| {
-            let strata: Vec<Vec<f64>> = pairs.iter().flat_map(|(x, y)| [x.clone(), y.clone()]).collect();
-            let poi = |s: &[Vec<f64>]| {
-                probability_of_improvement(&s.chunks(2).map(|p| (p[0].clone(), p[1].clone())).collect::<Vec<_>>())
-            };
-            bootstrap_ci(&strata, poi, &mut rng_for(&format!("claim par {m}")))
-        });
+        let (p, interval) = improvement_over(&pairs, m);
         let runs: usize = pairs.iter().map(|(_, y)| y.len()).sum();
         let mut text = format!("P(AC-SSIL > {m}) = {p:.2}");
         if let Some((lo, hi)) = interval {
@@ -782,7 +790,7 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         "Over the Table I cells above: the interquartile mean of every finished run's success, pooled over the tasks \
          the method has runs on, with a 95% stratified bootstrap interval ({BOOTSTRAP_REPS} resamples of each task's \
          runs, seeded {BOOTSTRAP_SEED:#x} xor the method's index so that each row depends on its own runs only); and the probability that AC-SSIL beats each method (per task, the share of \
-         run pairs AC-SSIL wins, ties half, averaged over the tasks both have runs on), with its interval.\n"
+         run pairs AC-SSIL wins, ties half, averaged over the tasks both have runs on), with its interval (drawn once, the one the checklist gives).\n"
     );
     let finals_of = |m: Method| -> Vec<(Task, Vec<f64>)> {
         Task::ALL.iter().filter_map(|&t| table_cell(cells, t, m).map(|c| (t, c.finals()))).collect()
@@ -829,18 +837,10 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         if *m == Method::AcSsil || pairs.is_empty() {
             row.push_str(" — | — |");
         } else {
-            let strata: Vec<Vec<f64>> = pairs.iter().flat_map(|(x, y)| [x.clone(), y.clone()]).collect();
-            let poi = |s: &[Vec<f64>]| {
-                probability_of_improvement(&s.chunks(2).map(|p| (p[0].clone(), p[1].clone())).collect::<Vec<_>>())
-            };
-            let interval = if strata.iter().all(|s| s.len() == 1) {
-                "—".to_string()
-            } else {
-                let (lo, hi) = bootstrap_ci(&strata, poi, &mut rng);
-                format!("[{lo:.3}, {hi:.3}]")
-            };
+            let (p, interval) = improvement_over(&pairs, *m);
+            let interval = interval.map_or("—".to_string(), |(lo, hi)| format!("[{lo:.3}, {hi:.3}]"));
             let tasks = if pairs.len() == 1 { "1 task".to_string() } else { format!("{} tasks", pairs.len()) };
-            let _ = write!(row, " {:.3} ({tasks}) | {interval} |", probability_of_improvement(&pairs));
+            let _ = write!(row, " {p:.3} ({tasks}) | {interval} |");
         }
         let _ = writeln!(md, "{row}");
     }

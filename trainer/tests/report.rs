@@ -120,6 +120,15 @@ fn the_report_holds_numbers_worked_by_hand_and_repeats_its_bytes() {
     assert!(agg("base-ac").contains("| 0.917 (1 task) |"), "{}", agg("base-ac"));
     assert!(agg("base-ac").starts_with("| base-ac | 1 | 2 | 0.250 |"), "{}", agg("base-ac"));
     assert!(agg("dex").starts_with("| dex | 1 | 1 | 1.000 | — |"), "{}", agg("dex"));
+    // P(AC-SSIL > DEX) is one number in two places: the checklist's interval is the
+    // aggregates table's, rounded to two places (each once drew its own resamples).
+    let bounds = |text: &str, after: &str| -> Vec<f64> {
+        let tail = &text[text.find(after).unwrap_or_else(|| panic!("no {after:?} in {text}")) + after.len()..];
+        let inside = &tail[tail.find('[').unwrap() + 1..tail.find(']').unwrap()];
+        inside.split(", ").map(|v| v.parse().unwrap()).collect()
+    };
+    let (claim, table) = (bounds(&md, "P(AC-SSIL > dex) = "), bounds(&agg("dex"), "(1 task) |"));
+    assert!(claim.iter().zip(&table).all(|(c, t)| (c - t).abs() <= 0.005 + 1e-9), "{claim:?} vs {table:?}");
 
     // Every cell, with its settings; nothing pooled across folders or settings.
     for line in [
