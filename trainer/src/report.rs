@@ -386,8 +386,6 @@ pub fn probability_of_improvement(pairs: &[(Vec<f64>, Vec<f64>)]) -> f64 {
     pairs.iter().map(per_task).sum::<f64>() / pairs.len() as f64
 }
 
-/// `0.40 ± 0.40 [0.00, 0.80] (3)`: mean ± std, the 95% interval of the mean, the run count;
-/// a single run is its value and count alone.
 /// P(AC-SSIL > m) over the tasks both have runs on (pairs of AC-SSIL's and m's finals), with
 /// its stratified bootstrap interval; None when every task has one run a side, which resamples
 /// to the point itself. One stream per method, so that the checklist and the aggregates table
@@ -404,6 +402,8 @@ fn improvement_over(pairs: &[(Vec<f64>, Vec<f64>)], m: Method) -> (f64, Option<(
     (p, Some(bootstrap_ci(&strata, poi, &mut rng_for(&format!("improvement over {m}")))))
 }
 
+/// `0.40 ± 0.40 [0.00, 0.80] (3)`: mean ± std, the 95% interval of the mean, the run count;
+/// a single run is its value and count alone.
 fn fmt_summary(v: &[f64], interval: Option<(f64, f64)>) -> String {
     match interval {
         Some((lo, hi)) => format!("{:.2} ± {:.2} [{lo:.2}, {hi:.2}] ({})", mean(v), std(v), v.len()),
