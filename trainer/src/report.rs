@@ -402,6 +402,15 @@ fn improvement_over(pairs: &[(Vec<f64>, Vec<f64>)], m: Method) -> (f64, Option<(
     (p, Some(bootstrap_ci(&strata, poi, &mut rng_for(&format!("improvement over {m}")))))
 }
 
+/// `1 task`, `4 tasks`.
+fn task_count(n: usize) -> String {
+    if n == 1 {
+        "1 task".to_string()
+    } else {
+        format!("{n} tasks")
+    }
+}
+
 /// `0.40 ± 0.40 [0.00, 0.80] (3)`: mean ± std, the 95% interval of the mean, the run count;
 /// a single run is its value and count alone.
 fn fmt_summary(v: &[f64], interval: Option<(f64, f64)>) -> String {
@@ -538,7 +547,7 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
         if let Some((lo, hi)) = interval {
             let _ = write!(text, " [{lo:.2}, {hi:.2}]");
         }
-        let tasks = if pairs.len() == 1 { "1 task".to_string() } else { format!("{} tasks", pairs.len()) };
+        let tasks = task_count(pairs.len());
         let _ = write!(text, " over {tasks} ({runs} runs of {m})");
         let verdict = match interval {
             Some((lo, _)) if lo > 0.5 => "holds: above".to_string(),
@@ -839,7 +848,7 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         } else {
             let (p, interval) = improvement_over(&pairs, *m);
             let interval = interval.map_or("—".to_string(), |(lo, hi)| format!("[{lo:.3}, {hi:.3}]"));
-            let tasks = if pairs.len() == 1 { "1 task".to_string() } else { format!("{} tasks", pairs.len()) };
+            let tasks = task_count(pairs.len());
             let _ = write!(row, " {p:.3} ({tasks}) | {interval} |");
         }
         let _ = writeln!(md, "{row}");
