@@ -1,0 +1,112 @@
+//! How often the gemm k-NN before be0e379 (approximate scores, a fixed k + 3 shortlist, then
+//! re-measured) returned other neighbours than the exact search, and how far apart the two
+//! answers are, on every task's shipped demo keys. Queries: the demo keys themselves (where a
+//! policy that imitates the demos sits) and the keys plus Gaussian noise in normalised space.
+use acssil_core::config::{KnnBackend, MatchSpace};
+use acssil_core::env::Task;
+use acssil_core::io::demos::load_state_demos;
+use acssil_core::learn::knn::{demo_keys, Matcher};
+use acssil_core::seed::Rng32;
+use candle_core::{Device, Tensor};
+
+/// Mean and std per column, std floored at 0.01 (the normaliser's eps), over the demo states.
+fn stats(rows: impl Iterator<Item = Vec<f32>>, dim: usize) -> (Vec<f32>, Vec<f32>) {
+    let (mut s, mut s2, mut n) = (vec![0f64; dim], vec![0f64; dim], 0f64);
+    for r in rows {
+        for i in 0..dim {
+            s[i] += r[i] as f64;
+            s2[i] += (r[i] as f64).powi(2);
+        }
+        n += 1.0;
+    }
+    let mean: Vec<f32> = s.iter().map(|v| (v / n) as f32).collect();
+    let std = (0..dim).map(|i| ((s2[i] / n - (s[i] / n).powi(2)).max(1e-4)).sqrt() as f32).collect();
+    (mean, std)
+}
+
+/// The search of be0e379^ (knn.rs nearest_batch), without its block skipping (which only
+/// skips keys that cannot enter the shortlist) and keeping the first-seen key at ties.
+fn old_search(keys: &[f32], dim: usize, queries: &[f32], k: usize) -> Vec<Vec<(f32, usize)>> {
+    let n = keys.len() / dim;
+    let kt = Tensor::from_slice(keys, (n, dim), &Device::Cpu).unwrap();
+    let norms: Vec<f32> = keys.chunks_exact(dim).map(|r| r.iter().map(|v| v * v).sum()).collect();
+    let b = queries.len() / dim;
+    let q = Tensor::from_slice(queries, (b, dim), &Device::Cpu).unwrap();
+    let scores: Vec<f32> = q.matmul(&kt.t().unwrap()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    let shortlist = (k + 3).min(n);
+    queries
+        .chunks_exact(dim)
+        .zip(scores.chunks_exact(n))
+        .map(|(q, row)| {
+            let qn: f32 = q.iter().map(|v| v * v).sum();
+            let mut approx: Vec<(f32, usize)> = Vec::new();
+            for (j, (s, nn)) in row.iter().zip(&norms).enumerate() {
+                let d = qn + nn - 2.0 * s;
+                if approx.len() < shortlist || d < approx[shortlist - 1].0 {
+                    let at = approx.partition_point(|a| a.0 <= d);
+                    approx.insert(at, (d, j));
+                    approx.truncate(shortlist);
+                }
+            }
+            let mut exact: Vec<(f32, usize)> = approx
+                .iter()
+                .map(|&(_, i)| (keys[i * dim..(i + 1) * dim].iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum(), i))
+                .collect();
+            exact.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            exact.truncate(k);
+            exact
+        })
+        .collect()
+}
+
+fn main() {
+    let k = 5;
+    println!("task | noise sigma | queries | other neighbour states | mean key gap (where other) | max key gap | median 5-NN radius");
+    println!("---|---|---|---|---|---|---");
+    for task in Task::ALL {
+        let bytes =
+            std::fs::read(format!("{}/../../assets/demos/{}.safetensors", env!("CARGO_MANIFEST_DIR"), task.name()))
+                .unwrap();
+        let demos = load_state_demos(&bytes, task).unwrap();
+        let od = task.obs_dim();
+        let rows = (0..demos.episodes).flat_map(|e| (0..51).map(move |t| (e, t)));
+        let obs = stats(rows.clone().map(|(e, t)| demos.observation(e, t).to_vec()), od);
+        let goal = stats(rows.map(|(e, t)| demos.desired_goal(e, t).to_vec()), 3);
+        let (keys, dim) = demo_keys(&demos, (&obs.0, &obs.1), (&goal.0, &goal.1), MatchSpace::ObsGoal);
+        let exact = Matcher::new(keys.clone(), dim, KnnBackend::BruteForce);
+        let n = keys.len() / dim;
+        let mut rng = Rng32::from_seed(7);
+        for sigma in [0.0f32, 0.01, 0.1, 0.5] {
+            let queries: Vec<f32> = keys.iter().map(|v| v + sigma * rng.normal()).collect();
+            let (mut other, mut gaps, mut max_gap, mut radii) = (0usize, 0f64, 0f32, Vec::new());
+            for chunk in queries.chunks(128 * dim) {
+                let old = old_search(&keys, dim, chunk, k);
+                for (q, o) in chunk.chunks_exact(dim).zip(old) {
+                    let e = exact.brute_force(q, k);
+                    radii.push(e[k - 1].0.sqrt());
+                    // Compares the neighbours' states (mean key), not their indices: identical
+                    // repeated states give the same pseudo label whichever index is taken.
+                    let mean = |set: &[(f32, usize)]| -> Vec<f32> {
+                        (0..dim).map(|c| set.iter().map(|&(_, i)| keys[i * dim + c]).sum::<f32>() / k as f32).collect()
+                    };
+                    let gap = mean(&o).iter().zip(mean(&e)).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt();
+                    if gap > 0.0 {
+                        other += 1;
+                        gaps += gap as f64;
+                        max_gap = max_gap.max(gap);
+                    }
+                }
+            }
+            radii.sort_by(f32::total_cmp);
+            println!(
+                "{} | {sigma} | {n} | {} ({:.2}%) | {:.2e} | {:.2e} | {:.3}",
+                task.name(),
+                other,
+                100.0 * other as f64 / n as f64,
+                if other > 0 { gaps / other as f64 } else { 0.0 },
+                max_gap,
+                radii[n / 2]
+            );
+        }
+    }
+}
