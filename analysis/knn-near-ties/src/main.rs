@@ -26,10 +26,16 @@ fn stats(rows: impl Iterator<Item = Vec<f32>>, dim: usize) -> (Vec<f32>, Vec<f32
 
 /// The search of be0e379^ (knn.rs nearest_batch), without its block skipping (which only
 /// skips keys that cannot enter the shortlist) and keeping the first-seen key at ties.
-fn old_search(keys: &[f32], dim: usize, queries: &[f32], k: usize) -> Vec<Vec<(f32, usize)>> {
-    let n = keys.len() / dim;
-    let kt = Tensor::from_slice(keys, (n, dim), &Device::Cpu).unwrap();
-    let norms: Vec<f32> = keys.chunks_exact(dim).map(|r| r.iter().map(|v| v * v).sum()).collect();
+/// `kt` and `norms` are the key matrix and |k|² per key, built once as the old Matcher did.
+fn old_search(
+    keys: &[f32],
+    kt: &Tensor,
+    norms: &[f32],
+    dim: usize,
+    queries: &[f32],
+    k: usize,
+) -> Vec<Vec<(f32, usize)>> {
+    let n = norms.len();
     let b = queries.len() / dim;
     let q = Tensor::from_slice(queries, (b, dim), &Device::Cpu).unwrap();
     let scores: Vec<f32> = q.matmul(&kt.t().unwrap()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
@@ -40,7 +46,7 @@ fn old_search(keys: &[f32], dim: usize, queries: &[f32], k: usize) -> Vec<Vec<(f
         .map(|(q, row)| {
             let qn: f32 = q.iter().map(|v| v * v).sum();
             let mut approx: Vec<(f32, usize)> = Vec::new();
-            for (j, (s, nn)) in row.iter().zip(&norms).enumerate() {
+            for (j, (s, nn)) in row.iter().zip(norms).enumerate() {
                 let d = qn + nn - 2.0 * s;
                 if approx.len() < shortlist || d < approx[shortlist - 1].0 {
                     let at = approx.partition_point(|a| a.0 <= d);
@@ -75,12 +81,14 @@ fn main() {
         let (keys, dim) = demo_keys(&demos, (&obs.0, &obs.1), (&goal.0, &goal.1), MatchSpace::ObsGoal);
         let exact = Matcher::new(keys.clone(), dim, KnnBackend::BruteForce);
         let n = keys.len() / dim;
+        let kt = Tensor::from_slice(&keys, (n, dim), &Device::Cpu).unwrap();
+        let norms: Vec<f32> = keys.chunks_exact(dim).map(|r| r.iter().map(|v| v * v).sum()).collect();
         let mut rng = Rng32::from_seed(7);
         for sigma in [0.0f32, 0.01, 0.1, 0.5] {
             let queries: Vec<f32> = keys.iter().map(|v| v + sigma * rng.normal()).collect();
             let (mut other, mut gaps, mut max_gap, mut radii) = (0usize, 0f64, 0f32, Vec::new());
             for chunk in queries.chunks(128 * dim) {
-                let old = old_search(&keys, dim, chunk, k);
+                let old = old_search(&keys, &kt, &norms, dim, chunk, k);
                 for (q, o) in chunk.chunks_exact(dim).zip(old) {
                     let e = exact.brute_force(q, k);
                     radii.push(e[k - 1].0.sqrt());
