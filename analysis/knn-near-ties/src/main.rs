@@ -3,32 +3,18 @@
 //! answers are, on every task's shipped demo keys. Queries: the demo keys themselves (where a
 //! policy that imitates the demos sits) and the keys plus Gaussian noise in normalised space.
 use acssil_core::config::{KnnBackend, MatchSpace};
-use acssil_core::env::Task;
+use acssil_core::env::{Task, GOAL_DIM};
 use acssil_core::io::demos::load_state_demos;
 use acssil_core::learn::knn::{demo_keys, Matcher};
+use acssil_core::learn::norm::Normalizer;
 use acssil_core::seed::Rng32;
 use candle_core::{Device, Tensor};
-
-/// Mean and std per column, std floored at 0.01 (the normaliser's eps), over the demo states.
-fn stats(rows: impl Iterator<Item = Vec<f32>>, dim: usize) -> (Vec<f32>, Vec<f32>) {
-    let (mut s, mut s2, mut n) = (vec![0f64; dim], vec![0f64; dim], 0f64);
-    for r in rows {
-        for i in 0..dim {
-            s[i] += r[i] as f64;
-            s2[i] += (r[i] as f64).powi(2);
-        }
-        n += 1.0;
-    }
-    let mean: Vec<f32> = s.iter().map(|v| (v / n) as f32).collect();
-    let std = (0..dim).map(|i| ((s2[i] / n - (s[i] / n).powi(2)).max(1e-4)).sqrt() as f32).collect();
-    (mean, std)
-}
 
 /// The search of be0e379^ (knn.rs nearest_batch), without its block skipping (which only
 /// skips keys that cannot enter the shortlist) and keeping the first-seen key at ties.
 /// `kt` and `norms` are the key matrix and |k|² per key, built once as the old Matcher did.
 fn old_search(
-    keys: &[f32],
+    matcher: &Matcher,
     kt: &Tensor,
     norms: &[f32],
     dim: usize,
@@ -56,7 +42,7 @@ fn old_search(
             }
             let mut exact: Vec<(f32, usize)> = approx
                 .iter()
-                .map(|&(_, i)| (keys[i * dim..(i + 1) * dim].iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum(), i))
+                .map(|&(_, i)| (matcher.key(i).iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum(), i))
                 .collect();
             exact.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             exact.truncate(k);
@@ -74,10 +60,11 @@ fn main() {
             std::fs::read(format!("{}/../../assets/demos/{}.safetensors", env!("CARGO_MANIFEST_DIR"), task.name()))
                 .unwrap();
         let demos = load_state_demos(&bytes, task).unwrap();
-        let od = task.obs_dim();
-        let rows = (0..demos.episodes).flat_map(|e| (0..51).map(move |t| (e, t)));
-        let obs = stats(rows.clone().map(|(e, t)| demos.observation(e, t).to_vec()), od);
-        let goal = stats(rows.map(|(e, t)| demos.desired_goal(e, t).to_vec()), 3);
+        // The normalisers as the trainer's would read the demos alone (std floored at 0.01).
+        let (mut obs_norm, mut goal_norm) = (Normalizer::new(task.obs_dim()), Normalizer::new(GOAL_DIM));
+        obs_norm.update(&demos.observation);
+        goal_norm.update(&demos.desired_goal);
+        let (obs, goal) = (obs_norm.stats_f32(), goal_norm.stats_f32());
         let (keys, dim) = demo_keys(&demos, (&obs.0, &obs.1), (&goal.0, &goal.1), MatchSpace::ObsGoal);
         let exact = Matcher::new(keys.clone(), dim, KnnBackend::BruteForce);
         let n = keys.len() / dim;
@@ -88,14 +75,14 @@ fn main() {
             let queries: Vec<f32> = keys.iter().map(|v| v + sigma * rng.normal()).collect();
             let (mut other, mut gaps, mut max_gap, mut radii) = (0usize, 0f64, 0f32, Vec::new());
             for chunk in queries.chunks(128 * dim) {
-                let old = old_search(&keys, &kt, &norms, dim, chunk, k);
+                let old = old_search(&exact, &kt, &norms, dim, chunk, k);
                 for (q, o) in chunk.chunks_exact(dim).zip(old) {
                     let e = exact.brute_force(q, k);
                     radii.push(e[k - 1].0.sqrt());
                     // Compares the neighbours' states (mean key), not their indices: identical
                     // repeated states give the same pseudo label whichever index is taken.
                     let mean = |set: &[(f32, usize)]| -> Vec<f32> {
-                        (0..dim).map(|c| set.iter().map(|&(_, i)| keys[i * dim + c]).sum::<f32>() / k as f32).collect()
+                        (0..dim).map(|c| set.iter().map(|&(_, i)| exact.key(i)[c]).sum::<f32>() / k as f32).collect()
                     };
                     let gap = mean(&o).iter().zip(mean(&e)).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt();
                     if gap > 0.0 {
