@@ -23,6 +23,10 @@ pub struct ReportArgs {
     /// Where report.md and the figures go.
     #[arg(long, default_value = "results/report")]
     out: PathBuf,
+    /// A run's success: the mean of its last N evaluations. 1, the default, is the paper's
+    /// reading (the evaluation at the last step); more reads a run's end less by one late swing.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    last_evals: u64,
 }
 
 /// The columns of the paper's Table I, and its values (mean, std over 10 seeds) per task in
@@ -64,12 +68,14 @@ struct Run {
 }
 
 impl Run {
-    fn final_success(&self) -> Option<f64> {
-        if self.finished {
-            self.curve.last().map(|&(_, s)| s)
-        } else {
-            None
+    /// The mean of the last `last_evals` evaluations (of all, where there are fewer) of a
+    /// finished run.
+    fn final_success(&self, last_evals: usize) -> Option<f64> {
+        if !self.finished || self.curve.is_empty() {
+            return None;
         }
+        let tail = &self.curve[self.curve.len().saturating_sub(last_evals)..];
+        Some(tail.iter().map(|&(_, s)| s).sum::<f64>() / tail.len() as f64)
     }
 }
 
@@ -85,11 +91,13 @@ struct Cell {
     /// `key = value` where the config differs from the method's defaults.
     settings: Vec<String>,
     runs: Vec<Run>,
+    /// `--last-evals`: how many of a run's last evaluations its success averages.
+    last_evals: usize,
 }
 
 impl Cell {
     fn finals(&self) -> Vec<f64> {
-        self.runs.iter().filter_map(Run::final_success).collect()
+        self.runs.iter().filter_map(|r| r.final_success(self.last_evals)).collect()
     }
 
     /// The paper's protocol: defaults throughout (`replay.demos = "recorded"`), apart from
@@ -142,10 +150,11 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
             args.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", ")
         );
     }
-    let cells = group(runs)?;
+    let last_evals = usize::try_from(args.last_evals).unwrap_or(usize::MAX);
+    let cells = group(runs, last_evals)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let figures = write_figures(&cells, &args.out)?;
-    let md = report_markdown(&args.roots, &cells, &skipped, &figures);
+    let md = report_markdown(&args.roots, last_evals, &cells, &skipped, &figures);
     crate::write_atomically(&args.out.join("report.md"), md.as_bytes())?;
     eprintln!(
         "acssil report: {} runs in {} cells -> {} ({} figures)",
@@ -239,7 +248,7 @@ fn flat(config: &Config) -> anyhow::Result<BTreeMap<String, String>> {
 /// record different ones (a run from before run.json recorded it joins its folder's cell); a
 /// folder holding runs of several configs gives one cell each, with a numbered suffix: nothing
 /// of different settings is pooled, nor runs of different folders.
-fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
+fn group(runs: Vec<(Config, PathBuf, Run)>, last_evals: usize) -> anyhow::Result<Vec<Cell>> {
     let mut known_scenes: BTreeMap<(PathBuf, String), std::collections::BTreeSet<String>> = BTreeMap::new();
     let mut keyed = Vec::new();
     for (config, folder, run) in runs {
@@ -276,7 +285,7 @@ fn group(runs: Vec<(Config, PathBuf, Run)>) -> anyhow::Result<Vec<Cell>> {
             .filter(|(k, v)| defaults.get(k) != Some(v))
             .map(|(k, v)| format!("{k} = {v}"))
             .collect();
-        cells.push(Cell { task: config.task, method: config.method, label, scene, config, settings, runs });
+        cells.push(Cell { task: config.task, method: config.method, label, scene, config, settings, runs, last_evals });
     }
     Ok(cells)
 }
@@ -660,9 +669,21 @@ fn state_only_rows(cells: &[Cell]) -> Vec<[String; 6]> {
         .collect()
 }
 
-fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figures: &[(String, String)]) -> String {
+fn report_markdown(
+    roots: &[PathBuf],
+    last_evals: usize,
+    cells: &[Cell],
+    skipped: &[String],
+    figures: &[(String, String)],
+) -> String {
     let mut md = String::new();
-    let roots_text = roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(" ");
+    let mut roots_text = roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(" ");
+    let success_text = if last_evals == 1 {
+        "the evaluation at the run's last step".to_string()
+    } else {
+        let _ = write!(roots_text, " --last-evals {last_evals}");
+        format!("the mean of the run's last {last_evals} evaluations (of all, where it has fewer)")
+    };
     let n_runs: usize = cells.iter().map(|c| c.runs.len()).sum();
     let n_finished: usize = cells.iter().map(|c| c.finals().len()).sum();
     let _ = writeln!(md, "# Report\n");
@@ -670,7 +691,7 @@ fn report_markdown(roots: &[PathBuf], cells: &[Cell], skipped: &[String], figure
         md,
         "Built by `acssil report {roots_text}` from {n_runs} run folders ({n_finished} finished) in {} cells. A cell is the seeds of \
          one folder whose configs (and scene versions) are equal apart from the seed; cells are never pooled. \
-         Success is the evaluation at the run's last step (`train.eval_episodes`, 20 by default). A cell reads mean ± std over \
+         Success is {success_text} (`train.eval_episodes`, 20 by default). A cell reads mean ± std over \
          seeds (population), [the 95% bootstrap interval of the mean] ({BOOTSTRAP_REPS} resamples) and (the number of seeds); \
          a single run has no interval. Unfinished runs are listed but not counted.\n",
         cells.len()

@@ -251,3 +251,47 @@ fn state_only_cells_stand_beside_their_recorded_cell_with_a_worked_difference() 
     assert!(row("ac-ssil (none)").contains("| 1.00 (1) | 0.00 (1) | -1.00 | not resolved: needs 2 or more"));
     assert!(!section.contains("(recorded) |"), "recorded cells are not state-only rows: {section}");
 }
+
+#[test]
+fn last_evals_averages_each_runs_last_evaluations_and_says_so() {
+    let root = created_dir("runs-last-evals");
+    let runs = root.join("runs");
+    // Each run's evaluations: 0.1, last / 2, last.
+    for (seed, last) in [(1, 1.0), (2, 0.9), (3, 0.5)] {
+        run(&runs, "needle-pick/ac-ssil", "needle-pick", "ac-ssil", seed, "", last, true);
+    }
+    let with = |n: &str, out: &str| {
+        Command::new(env!("CARGO_BIN_EXE_acssil"))
+            .arg("report")
+            .arg(&runs)
+            .args(["--last-evals", n, "--out"])
+            .arg(root.join(out))
+            .output()
+            .unwrap()
+    };
+    let row = |out: &str| {
+        let md = std::fs::read_to_string(root.join(out).join("report.md")).unwrap();
+        let row = md.lines().find(|l| l.starts_with("| needle-pick |")).unwrap().to_string();
+        (md, row)
+    };
+    // Two: 0.75, 0.675, 0.375 -> mean 0.60, population std sqrt(0.07875 / 3) = 0.162.
+    assert!(with("2", "two").status.success());
+    let (md, np) = row("two");
+    assert!(np.contains("0.60 ± 0.16 [0.38, 0.75] (3)"), "{np}");
+    assert!(md.contains("--last-evals 2` from"), "the command names the option: {md}");
+    assert!(md.contains("Success is the mean of the run's last 2 evaluations"), "{md}");
+    // Five, where each run has three: all three averaged, 0.533, 0.483, 0.283 -> 0.43.
+    assert!(with("5", "five").status.success());
+    assert!(row("five").1.contains("0.43 ± "), "{}", row("five").1);
+    // One is the default's reading, byte for byte.
+    assert!(with("1", "one").status.success());
+    assert!(report(&[&runs], &root.join("default")).status.success());
+    assert_eq!(
+        std::fs::read(root.join("one/report.md")).unwrap(),
+        std::fs::read(root.join("default/report.md")).unwrap()
+    );
+    let o = with("0", "zero");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--last-evals"), "{}", String::from_utf8_lossy(&o.stderr));
+    let _ = std::fs::remove_dir_all(&root);
+}
