@@ -677,11 +677,11 @@ fn report_markdown(
     figures: &[(String, String)],
 ) -> String {
     let mut md = String::new();
-    let mut roots_text = roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(" ");
+    let mut report_args = roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(" ");
     let success_text = if last_evals == 1 {
         "the evaluation at the run's last step".to_string()
     } else {
-        let _ = write!(roots_text, " --last-evals {last_evals}");
+        let _ = write!(report_args, " --last-evals {last_evals}");
         format!("the mean of the run's last {last_evals} evaluations (of all, where it has fewer)")
     };
     let n_runs: usize = cells.iter().map(|c| c.runs.len()).sum();
@@ -689,7 +689,7 @@ fn report_markdown(
     let _ = writeln!(md, "# Report\n");
     let _ = writeln!(
         md,
-        "Built by `acssil report {roots_text}` from {n_runs} run folders ({n_finished} finished) in {} cells. A cell is the seeds of \
+        "Built by `acssil report {report_args}` from {n_runs} run folders ({n_finished} finished) in {} cells. A cell is the seeds of \
          one folder whose configs (and scene versions) are equal apart from the seed; cells are never pooled. \
          Success is {success_text} (`train.eval_episodes`, 20 by default). A cell reads mean ± std over \
          seeds (population), [the 95% bootstrap interval of the mean] ({BOOTSTRAP_REPS} resamples) and (the number of seeds); \
