@@ -30,7 +30,19 @@ fn run(root: &Path, folder: &str, task: &str, method: &str, seed: u64, extra: &s
 }
 
 fn report(roots: &[&Path], out: &Path) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_acssil")).arg("report").args(roots).arg("--out").arg(out).output().unwrap()
+    report_with(roots, out, &[])
+}
+
+/// `acssil report` with options besides `--out`.
+fn report_with(roots: &[&Path], out: &Path, options: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_acssil"))
+        .arg("report")
+        .args(roots)
+        .arg("--out")
+        .arg(out)
+        .args(options)
+        .output()
+        .unwrap()
 }
 
 #[test]
@@ -260,15 +272,7 @@ fn last_evals_averages_each_runs_last_evaluations_and_says_so() {
     for (seed, last) in [(1, 1.0), (2, 0.9), (3, 0.5)] {
         run(&runs, "needle-pick/ac-ssil", "needle-pick", "ac-ssil", seed, "", last, true);
     }
-    let with = |n: &str, out: &str| {
-        Command::new(env!("CARGO_BIN_EXE_acssil"))
-            .arg("report")
-            .arg(&runs)
-            .args(["--last-evals", n, "--out"])
-            .arg(root.join(out))
-            .output()
-            .unwrap()
-    };
+    let with = |n: &str, out: &str| report_with(&[&runs], &root.join(out), &["--last-evals", n]);
     let row = |out: &str| {
         let md = std::fs::read_to_string(root.join(out).join("report.md")).unwrap();
         let row = md.lines().find(|l| l.starts_with("| needle-pick |")).unwrap().to_string();
