@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Collects every finished run under runs/ that results/ does not hold yet, through
-# scripts/collect-run.sh, then rebuilds results/report, README's Table I, aggregates and
-# state-only table, and results/README's tables. A grid's runs finish one by one; this is the
+# scripts/collect-run.sh, then rebuilds results/report, README's Table I, aggregates, claims
+# and state-only table, and results/README's tables. A grid's runs finish one by one; this is the
 # step to run after each batch of them.
 #
 # usage: scripts/collect-finished.sh [CORE]
@@ -25,7 +25,7 @@ done
 echo "collected $collected run(s)"
 [ "$collected" -gt 0 ] || exit 0
 "$bin" report results/needle-pick results/gauze-retrieve results/peg-transfer results/needle-regrasp --out results/report
-# README's Table I, aggregates and state-only table are the report's, copied block for block.
+# README's Table I, aggregates, claims and state-only table are the report's, copied block for block.
 python3 - <<'PY'
 import re
 def table(text, head, name):
@@ -38,6 +38,7 @@ readme = open("README.md").read()
 for head, name in [
     ("task | base-ac", "Table I"),
     ("method | tasks | runs | IQM", "aggregates"),
+    ("claim | paper | ours | verdict", "claims"),
     ("task | method | recorded | state-only", "state-only"),
 ]:
     new, old = table(report, head, name).group(0), table(readme, head, name)
