@@ -7,31 +7,44 @@ use rapier3d::prelude::*;
 use super::gripper::{Psm, RotMode};
 use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene};
 use super::{needle_pick, tray, SCALING};
+use super::start::{ArmStart, ObjectPose, StartState};
+use super::Task;
 use crate::seed::Rng32;
 
 /// Gauze box size (0.004 x 0.002 x 0.003 m real) and mass.
 pub const GAUZE_SIZE: Vec3 = Vec3::new(0.004 * SCALING, 0.002 * SCALING, 0.003 * SCALING);
 pub const GAUZE_MASS: f32 = 0.05;
 
-pub fn build(rng: &mut Rng32) -> Scene {
-    let mut world = new_world();
-    let top = tray::build(&mut world, false);
+/// Draws an episode's start as SurRoL's `_env_setup` and `_sample_goal` do.
+pub fn draw(rng: &mut Rng32) -> StartState {
     let x = 2.75 + rng.uniform(-0.05, 0.05);
     let y = rng.uniform(-0.05, 0.05);
     let half = GAUZE_SIZE / 2.0;
-    let pose = yaw_pose(Vec3::new(x, y, top + half.z), 0.0);
+    let gauze = yaw_pose(Vec3::new(x, y, tray::surface_top(false) + half.z), 0.0);
+    let goal = Vec3::new(2.75 + 0.1 * rng.normal(), 0.1 * rng.normal(), 3.776 - 0.15);
+    StartState {
+        task: Task::GauzeRetrieve,
+        objects: vec![ObjectPose::from_pose(&gauze)],
+        target: 0,
+        goal: goal.to_array(),
+        arms: vec![ArmStart {
+            position: needle_pick::START_WRIST.to_array(),
+            angle: core::f32::consts::FRAC_PI_2,
+            jaw: 0.0,
+        }],
+    }
+}
+
+/// Builds the scene of a validated start.
+pub fn build(start: &StartState) -> Scene {
+    let mut world = new_world();
+    tray::build(&mut world, false);
+    let half = GAUZE_SIZE / 2.0;
+    let pose = start.objects[0].pose();
     let (object, object_collider) =
         dynamic_body(&mut world, pose, ColliderBuilder::cuboid(half.x, half.y, half.z), GAUZE_MASS);
-    let goal = Vec3::new(2.75 + 0.1 * rng.normal(), 0.1 * rng.normal(), 3.776 - 0.15);
-    let arm = Psm::spawn(
-        &mut world,
-        RotMode::Yaw,
-        Vec3::new(2.5, 0.25, 3.601),
-        core::f32::consts::FRAC_PI_2,
-        0.0,
-        needle_pick::workspace(),
-    );
-    let mut scene = Scene {
+    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], needle_pick::workspace());
+    Scene {
         world,
         arms: vec![arm],
         kind: ObjectKind::Gauze,
@@ -40,11 +53,9 @@ pub fn build(rng: &mut Rng32) -> Scene {
         // obj_link1 = -1: the waypoint is the base itself.
         waypoint_links: vec![Pose::IDENTITY],
         goal_link: None,
-        goal,
+        goal: Vec3::from_array(start.goal),
         weld: None,
         distractors: vec![],
         start_anchor: pose.translation,
-    };
-    scene.settle();
-    scene
+    }
 }

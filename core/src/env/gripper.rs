@@ -11,6 +11,7 @@
 use glam::{Quat, Vec3};
 use rapier3d::prelude::*;
 
+use super::start::ArmStart;
 use super::{pybullet_euler, wrap_angle, SCALING};
 
 /// Wrist to tip along the shaft (0.0102 m real, scaled).
@@ -123,6 +124,11 @@ impl Psm {
         };
         psm.place(world, true);
         psm
+    }
+
+    /// Adds a PSM to `world` at a start's wrist, angle and jaw.
+    pub fn spawn_at(world: &mut PhysicsWorld, mode: RotMode, start: &ArmStart, workspace: (Vec3, Vec3)) -> Psm {
+        Psm::spawn(world, mode, Vec3::from_array(start.position), start.angle, start.jaw, workspace)
     }
 
     /// Tool rotation for a yaw/pitch angle in this arm's mode.

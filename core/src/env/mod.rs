@@ -12,6 +12,7 @@
 pub mod expert;
 pub mod gripper;
 mod scene;
+pub mod start;
 
 mod gauze_retrieve;
 mod needle_pick;
@@ -25,6 +26,7 @@ use core::str::FromStr;
 use serde::{Deserialize, Serialize};
 
 pub use scene::{ObjectKind, Scene, TABLE_TOP};
+pub use start::{ArmStart, ObjectPose, StartError, StartState};
 
 /// Bumped whenever a change to a scene alters its trajectories (demo files record it).
 /// 2: GauzeRetrieve's tray gained a half-space under its plate (the gauze could fall through).
@@ -234,17 +236,40 @@ impl Env {
 
     /// Starts a new episode. The same seed gives the same episode, bit for bit.
     pub fn reset(&mut self, seed: u64) -> GoalObs {
+        let start = self.draw_start(seed);
+        self.reset_from(&start).expect("a drawn start is one the scene can hold")
+    }
+
+    /// The start that [`Env::reset`] builds for `seed`.
+    pub fn draw_start(&self, seed: u64) -> StartState {
         let mut rng = crate::seed::Rng32::from_seed(seed);
-        let scene = match self.task {
-            Task::NeedlePick => needle_pick::build(&mut rng),
-            Task::GauzeRetrieve => gauze_retrieve::build(&mut rng),
-            Task::PegTransfer => peg_transfer::build(&mut rng),
-            Task::NeedleRegrasp => needle_regrasp::build(&mut rng),
+        match self.task {
+            Task::NeedlePick => needle_pick::draw(&mut rng),
+            Task::GauzeRetrieve => gauze_retrieve::draw(&mut rng),
+            Task::PegTransfer => peg_transfer::draw(&mut rng),
+            Task::NeedleRegrasp => needle_regrasp::draw(&mut rng),
+        }
+    }
+
+    /// Starts a new episode from a given start (one recorded in SurRoL, say): the scene is
+    /// built at it and settled as after a drawn reset. A start this scene cannot hold (another
+    /// task, a number that is not finite, an object inside a support, a wrist out of reach)
+    /// is refused, and the env keeps its current episode.
+    pub fn reset_from(&mut self, start: &StartState) -> Result<GoalObs, StartError> {
+        let start = start.validated(self.task)?;
+        let mut scene = match self.task {
+            Task::NeedlePick => needle_pick::build(&start),
+            Task::GauzeRetrieve => gauze_retrieve::build(&start),
+            Task::PegTransfer => peg_transfer::build(&start),
+            Task::NeedleRegrasp => needle_regrasp::build(&start),
         };
+        let bodies: Vec<_> = core::iter::once(scene.object).chain(scene.distractors.iter().copied()).collect();
+        start::check_supports(&scene, &bodies)?;
+        scene.settle();
         let obs = scene.observe();
         self.scene = Some(scene);
         self.t = 0;
-        obs
+        Ok(obs)
     }
 
     /// Applies one action (clipped to [-1, 1]) for 0.2 s of simulated time.

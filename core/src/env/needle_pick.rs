@@ -7,6 +7,8 @@ use rapier3d::prelude::*;
 use super::gripper::{Psm, RotMode};
 use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene};
 use super::tray;
+use super::start::{ArmStart, ObjectPose, StartState};
+use super::Task;
 use crate::seed::Rng32;
 
 /// Needle arc radius (0.02 m real) and wire radius (1.2 mm thick).
@@ -51,25 +53,34 @@ pub fn needle_link(i: usize) -> Pose {
     yaw_pose(Vec3::new(x * s, y * s, 0.0), (yaw_deg as f32).to_radians())
 }
 
-pub fn build(rng: &mut Rng32) -> Scene {
-    let mut world = new_world();
-    let pad_top = tray::build(&mut world, true);
+/// Draws an episode's start as SurRoL's `_env_setup` and `_sample_goal` do.
+pub fn draw(rng: &mut Rng32) -> StartState {
     // SurRoL's offsets here are not multiplied by SCALING (±1 cm real).
     let x = 2.75 + rng.uniform(-0.05, 0.05);
     let y = rng.uniform(-0.05, 0.05);
     let yaw = rng.uniform(-core::f32::consts::FRAC_PI_2, core::f32::consts::FRAC_PI_2);
-    let pose = yaw_pose(Vec3::new(x, y, pad_top + WIRE_RADIUS), yaw);
-    let (object, object_collider) = dynamic_body(&mut world, pose, needle_collider(), NEEDLE_MASS);
+    let needle = yaw_pose(Vec3::new(x, y, tray::surface_top(true) + WIRE_RADIUS), yaw);
     let goal = Vec3::new(2.75 + 0.05 * rng.normal(), 0.05 * rng.normal(), 3.776 - 0.2);
-    let arm = Psm::spawn(
-        &mut world,
-        RotMode::Yaw,
-        Vec3::new(2.5, 0.25, 3.601),
-        core::f32::consts::FRAC_PI_2,
-        0.0,
-        workspace(),
-    );
-    let mut scene = Scene {
+    StartState {
+        task: Task::NeedlePick,
+        objects: vec![ObjectPose::from_pose(&needle)],
+        target: 0,
+        goal: goal.to_array(),
+        arms: vec![ArmStart { position: START_WRIST.to_array(), angle: core::f32::consts::FRAC_PI_2, jaw: 0.0 }],
+    }
+}
+
+/// The wrist's start (SurRoL: workspace x low, y high, z middle; scaled, tip offset included).
+pub const START_WRIST: Vec3 = Vec3::new(2.5, 0.25, 3.601);
+
+/// Builds the scene of a validated start.
+pub fn build(start: &StartState) -> Scene {
+    let mut world = new_world();
+    tray::build(&mut world, true);
+    let pose = start.objects[0].pose();
+    let (object, object_collider) = dynamic_body(&mut world, pose, needle_collider(), NEEDLE_MASS);
+    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], workspace());
+    Scene {
         world,
         arms: vec![arm],
         kind: ObjectKind::Needle,
@@ -77,11 +88,9 @@ pub fn build(rng: &mut Rng32) -> Scene {
         object_collider,
         waypoint_links: vec![needle_link(1)],
         goal_link: Some(needle_link(1)),
-        goal,
+        goal: Vec3::from_array(start.goal),
         weld: None,
         distractors: vec![],
         start_anchor: pose.translation,
-    };
-    scene.settle();
-    scene
+    }
 }

@@ -8,6 +8,8 @@ use super::gripper::{Psm, RotMode, FINGER_RADIUS, TIP_OFFSET};
 use super::needle_pick::{needle_collider, needle_link, NEEDLE_MASS, WIRE_RADIUS};
 use super::scene::{dynamic_body, new_world, ObjectKind, Scene};
 use super::{wrap_angle, SCALING};
+use super::start::{ArmStart, ObjectPose, StartState};
+use super::Task;
 use crate::seed::Rng32;
 
 const DEG: f32 = core::f32::consts::PI / 180.0;
@@ -43,18 +45,16 @@ pub fn pitch_for_jaw_direction(mode: RotMode, dir: Vec3) -> f32 {
 /// How far behind the tip PSM1 holds the wire (SurRoL's 0.0015 m real).
 pub const GRASP_BEHIND_TIP: f32 = 0.0015 * SCALING;
 
-pub fn build(rng: &mut Rng32) -> Scene {
-    let mut world = new_world();
+/// Draws an episode's start as SurRoL's `_env_setup` and `_sample_goal` do, with PSM1 holding
+/// the wire at link 5 and PSM2 open in the middle of its workspace.
+pub fn draw(rng: &mut Rng32) -> StartState {
     // The needle's COM in the middle third of PSM1's workspace, Euler (-90°, pitch, 90°).
     let com = Vec3::new(rng.uniform(2.833, 2.917), rng.uniform(0.167, 0.283), rng.uniform(3.609, 3.693));
     let pitch = rng.uniform(-105.0 * DEG, -75.0 * DEG);
     let rot = Quat::from_rotation_z(90.0 * DEG) * Quat::from_rotation_y(pitch) * Quat::from_rotation_x(-90.0 * DEG);
-    let (object, object_collider) =
-        dynamic_body(&mut world, rapier3d::prelude::Pose::from_parts(com, rot), needle_collider(), NEEDLE_MASS);
     // Put the body so that its centre of mass (not its arc centre) is the sampled point.
-    let local_com = world.bodies[object].local_center_of_mass();
+    let local_com = needle_collider().mass(NEEDLE_MASS).build().mass_properties().local_com;
     let origin = com - rot * local_com;
-    world.bodies[object].set_translation(origin, true);
     let goal = {
         let (lo, hi) = workspace(1);
         (lo + hi) / 2.0 + 0.025 * Vec3::new(rng.normal(), rng.normal(), rng.normal())
@@ -71,9 +71,27 @@ pub fn build(rng: &mut Rng32) -> Scene {
     let tip = grasp + GRASP_BEHIND_TIP * shaft;
     let along = TIP_OFFSET - GRASP_BEHIND_TIP;
     let clamp = 2.0 * libm::asinf((WIRE_RADIUS + FINGER_RADIUS) / along);
-    let psm1 = Psm::spawn(&mut world, mode1, tip - TIP_OFFSET * shaft, p1, clamp, workspace(0));
     let (lo, hi) = workspace(1);
-    let psm2 = Psm::spawn(&mut world, pitch_mode(1), (lo + hi) / 2.0, -90.0 * DEG, 0.0, workspace(1));
+    StartState {
+        task: Task::NeedleRegrasp,
+        objects: vec![ObjectPose::from_pose(&pose)],
+        target: 0,
+        goal: goal.to_array(),
+        arms: vec![
+            ArmStart { position: (tip - TIP_OFFSET * shaft).to_array(), angle: p1, jaw: clamp },
+            ArmStart { position: ((lo + hi) / 2.0).to_array(), angle: -90.0 * DEG, jaw: 0.0 },
+        ],
+    }
+}
+
+/// Builds the scene of a validated start: PSM1 closed on the needle and welded to it, as
+/// SurRoL's reset leaves it.
+pub fn build(start: &StartState) -> Scene {
+    let mut world = new_world();
+    let pose = start.objects[0].pose();
+    let (object, object_collider) = dynamic_body(&mut world, pose, needle_collider(), NEEDLE_MASS);
+    let psm1 = Psm::spawn_at(&mut world, pitch_mode(0), &start.arms[0], workspace(0));
+    let psm2 = Psm::spawn_at(&mut world, pitch_mode(1), &start.arms[1], workspace(1));
     let mut scene = Scene {
         world,
         arms: vec![psm1, psm2],
@@ -82,13 +100,12 @@ pub fn build(rng: &mut Rng32) -> Scene {
         object_collider,
         waypoint_links: vec![needle_link(4), needle_link(5)],
         goal_link: Some(needle_link(4)),
-        goal,
+        goal: Vec3::from_array(start.goal),
         weld: None,
         distractors: vec![],
-        start_anchor: grasp,
+        start_anchor: pose.transform_point(needle_link(5).translation),
     };
     scene.arms[0].closing = true;
     scene.weld_to(0);
-    scene.settle();
     scene
 }

@@ -9,6 +9,8 @@ use super::gripper::{Psm, RotMode};
 use super::needle_pick::workspace;
 use super::scene::{dynamic_body, fixed_box, new_world, yaw_pose, ObjectKind, Scene, FRICTION};
 use super::SCALING;
+use super::start::{ArmStart, ObjectPose, StartState};
+use super::Task;
 use crate::seed::Rng32;
 
 /// Board centre, full size and top.
@@ -77,7 +79,43 @@ pub fn block_link1() -> Pose {
     yaw_pose(Vec3::new(0.0025 * SCALING, 0.00433 * SCALING, 0.0), (-120.0f32).to_radians())
 }
 
-pub fn build(rng: &mut Rng32) -> Scene {
+/// Blocks on the board (SurRoL's `num_blocks`).
+pub const BLOCKS: usize = 4;
+/// The wrist's start (SurRoL: workspace x low, y high, z high; scaled, tip offset included).
+const START_WRIST: Vec3 = Vec3::new(2.5, 0.25, 3.776);
+
+/// Draws an episode's start as SurRoL's `_env_setup` and `_sample_goal` do: the goal peg is
+/// one of the first six, the blocks sit on four of the other six, and the target is one of
+/// them at random.
+pub fn draw(rng: &mut Rng32) -> StartState {
+    let mut pegs: Vec<usize> = (0..12).collect();
+    rng.shuffle(&mut pegs[0..6]);
+    rng.shuffle(&mut pegs[6..12]);
+    // SurRoL drops the blocks from 3 cm above the peg origin; we place them at rest on the
+    // board (the settle that follows finds the contact).
+    let rest_z = board_top() + BLOCK_HALF_HEIGHT;
+    let objects: Vec<ObjectPose> = pegs[6..6 + BLOCKS]
+        .iter()
+        .map(|&p| {
+            let (x, y) = PEGS_XY[p];
+            let yaw = rng.uniform(-30f32.to_radians(), 30f32.to_radians());
+            ObjectPose::from_pose(&yaw_pose(Vec3::new(x, y, rest_z), yaw))
+        })
+        .collect();
+    let mut order: Vec<usize> = (0..BLOCKS).collect();
+    rng.shuffle(&mut order);
+    let (gx, gy) = PEGS_XY[pegs[0]];
+    StartState {
+        task: Task::PegTransfer,
+        objects,
+        target: order[0],
+        goal: [gx, gy, PEG_Z],
+        arms: vec![ArmStart { position: START_WRIST.to_array(), angle: core::f32::consts::FRAC_PI_2, jaw: 0.0 }],
+    }
+}
+
+/// Builds the scene of a validated start.
+pub fn build(start: &StartState) -> Scene {
     let mut world = new_world();
     fixed_box(&mut world, BOARD_CENTRE, BOARD_SIZE);
     for (x, y) in PEGS_XY {
@@ -87,34 +125,11 @@ pub fn build(rng: &mut Rng32) -> Scene {
                 .friction(FRICTION),
         );
     }
-    let mut pegs: Vec<usize> = (0..12).collect();
-    rng.shuffle(&mut pegs[0..6]);
-    rng.shuffle(&mut pegs[6..12]);
-    // SurRoL drops the blocks from 3 cm above the peg origin; we place them at rest on the
-    // board (the settle that follows finds the contact).
-    let rest_z = board_top() + BLOCK_HALF_HEIGHT;
-    let mut blocks: Vec<(RigidBodyHandle, ColliderHandle, Vec3)> = pegs[6..10]
-        .iter()
-        .map(|&p| {
-            let (x, y) = PEGS_XY[p];
-            let yaw = rng.uniform(-30f32.to_radians(), 30f32.to_radians());
-            let pos = Vec3::new(x, y, rest_z);
-            let (b, c) = dynamic_body(&mut world, yaw_pose(pos, yaw), block_collider(), BLOCK_MASS);
-            (b, c, pos)
-        })
-        .collect();
-    rng.shuffle(&mut blocks);
-    let (gx, gy) = PEGS_XY[pegs[0]];
-    let arm = Psm::spawn(
-        &mut world,
-        RotMode::Yaw,
-        Vec3::new(2.5, 0.25, 3.776),
-        core::f32::consts::FRAC_PI_2,
-        0.0,
-        workspace(),
-    );
-    let (object, object_collider, start) = blocks[0];
-    let mut scene = Scene {
+    let blocks: Vec<(RigidBodyHandle, ColliderHandle)> =
+        start.objects.iter().map(|o| dynamic_body(&mut world, o.pose(), block_collider(), BLOCK_MASS)).collect();
+    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], workspace());
+    let (object, object_collider) = blocks[start.target];
+    Scene {
         world,
         arms: vec![arm],
         kind: ObjectKind::Block,
@@ -122,13 +137,11 @@ pub fn build(rng: &mut Rng32) -> Scene {
         object_collider,
         waypoint_links: vec![block_link1()],
         goal_link: None,
-        goal: Vec3::new(gx, gy, PEG_Z),
+        goal: Vec3::from_array(start.goal),
         weld: None,
-        distractors: blocks[1..].iter().map(|b| b.0).collect(),
-        start_anchor: start,
-    };
-    scene.settle();
-    scene
+        distractors: blocks.iter().map(|b| b.0).filter(|&b| b != object).collect(),
+        start_anchor: Vec3::from_array(start.objects[start.target].position),
+    }
 }
 
 #[cfg(test)]
