@@ -11,7 +11,7 @@ cd "$(dirname "$0")/.."
 seconds=${1:-60}
 shift || true
 targets=("$@")
-[ ${#targets[@]} -gt 0 ] || targets=(demos policy checkpoint config set grid web_drop)
+[ ${#targets[@]} -gt 0 ] || targets=(demos policy checkpoint config set grid web_drop record start)
 
 target_dir="${CARGO_TARGET_DIR:-$HOME/.cache/acssil-target}"
 # The dev profile's optimised dependencies, exactly as the native tests build them: the same

@@ -4,6 +4,7 @@
 pub mod config;
 pub mod demos;
 pub mod env;
+pub mod fidelity;
 pub mod io;
 pub mod learn;
 pub mod rollout;

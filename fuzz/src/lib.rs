@@ -1,5 +1,6 @@
 //! One harness per loader of a file users pass around: demo files (both views), policy files,
-//! checkpoints, TOML configs, `--set` values, sweep grids and the playground's dropped file.
+//! checkpoints, TOML configs, `--set` values, sweep grids, the playground's dropped file, SurRoL
+//! recordings and start states.
 //! Each takes any bytes and must end in a value or an error: a panic, an abort, an unbounded
 //! allocation or a hang is a defect. libFuzzer drives them (`scripts/fuzz.sh`); `cargo test` replays the seeds
 //! and every crash found (`tests/regressions.rs`).
@@ -10,7 +11,8 @@ use acssil_core::io::{demos as demo_file, policy as policy_file};
 use acssil_core::learn::eval::evaluate;
 
 /// The names of the harnesses, as the fuzz binaries and the seed folders are named.
-pub const TARGETS: [&str; 7] = ["demos", "policy", "checkpoint", "config", "set", "grid", "web_drop"];
+pub const TARGETS: [&str; 9] =
+    ["demos", "policy", "checkpoint", "config", "set", "grid", "web_drop", "record", "start"];
 
 /// Runs harness `target` on `data`.
 pub fn run(target: &str, data: &[u8]) {
@@ -22,7 +24,51 @@ pub fn run(target: &str, data: &[u8]) {
         "set" => set(data),
         "grid" => grid(data),
         "web_drop" => web_drop(data),
+        "record" => record(data),
+        "start" => start(data),
         other => panic!("no harness {other}"),
+    }
+}
+
+/// A SurRoL recording, as `acssil fidelity` reads it; one that loads has its first episode
+/// replayed from its start.
+pub fn record(data: &[u8]) {
+    if let Ok(mut rec) = acssil_core::io::record::from_bytes(data) {
+        rec.episodes.truncate(1);
+        let _ = acssil_core::fidelity::summarise(&rec);
+    }
+}
+
+/// A start state, as `Env::reset_from` (and `acssil.surrol`'s `reset_to`) takes it, read from
+/// the bytes as f32 values: the target index, the goal, each object's 7 and each arm's 5 values,
+/// for every task; one the scene holds is stepped a few times.
+pub fn start(data: &[u8]) {
+    use acssil_core::env::{ArmStart, Env, ObjectPose, StartState};
+    let values: Vec<f32> = data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    for task in Task::ALL {
+        let objects = StartState::object_count(task);
+        let need = 4 + 7 * objects + 5 * task.arms();
+        let Some(v) = values.get(..need) else { continue };
+        let start = StartState {
+            task,
+            // An index past the objects, or a negative or fractional one, is a value to refuse.
+            target: if v[0] >= 0.0 && v[0] < 16.0 { v[0] as usize } else { usize::MAX },
+            goal: [v[1], v[2], v[3]],
+            objects: v[4..4 + 7 * objects]
+                .chunks_exact(7)
+                .map(|c| ObjectPose { position: [c[0], c[1], c[2]], rotation: [c[3], c[4], c[5], c[6]] })
+                .collect(),
+            arms: v[4 + 7 * objects..need]
+                .chunks_exact(5)
+                .map(|c| ArmStart { position: [c[0], c[1], c[2]], angle: c[3], jaw: c[4] })
+                .collect(),
+        };
+        let mut env = Env::new(task);
+        if env.reset_from(&start).is_ok() {
+            for _ in 0..3 {
+                let _ = env.step(&vec![1.0; task.act_dim()]);
+            }
+        }
     }
 }
 

@@ -27,7 +27,12 @@ with each arm's wrist (blue; PSM2 orange), the achieved goal (red) and the desir
 
 ``python -m acssil.surrol export-demos IN [--out DIR]`` writes a demo file with actions in
 SurRoL's npz layout under SurRoL's name (``data_<Env>_random_<N>.npz``), which the DEX code
-and SurRoL's loaders read unchanged.
+and SurRoL's loaders read unchanged. ``python -m acssil.surrol import-policy CKPT --task T --out
+FILE`` goes the other way for policies: a DEX-code checkpoint trained on SurRoL becomes our
+``policy.safetensors`` (no torch needed).
+
+``reset_to(env, start)`` starts an episode from a given start, such as one recorded in SurRoL
+by ``scripts/fidelity/record_surrol.py``, so both simulators can run the same episode.
 """
 
 import argparse
@@ -48,7 +53,7 @@ except ImportError as e:  # gymnasium is not gym: SurRoL's code needs classic gy
         "(or pip install 'acssil[surrol]'). For Gymnasium, use plain `import acssil`."
     ) from e
 
-__all__ = ["SurrolEnv", "SURROL_IDS", "export_demos", "surrol_file_name"]
+__all__ = ["SurrolEnv", "SURROL_IDS", "export_demos", "import_policy", "reset_to", "surrol_file_name"]
 
 #: SurRoL's gym id -> task name.
 SURROL_IDS = {surrol_id.split("/", 1)[1]: task for surrol_id, task in ENV_IDS.items()}
@@ -120,6 +125,31 @@ class SurrolEnv(gym.Env):
         self._last = (o, ag, g)
         return {"observation": o, "achieved_goal": ag, "desired_goal": g}
 
+    def reset_to(self, start):
+        """Starts an episode from a given start (SurRoL's, recorded by
+        ``scripts/fidelity/record_surrol.py``, or one of ours from ``start()``): a dict with
+        ``objects`` [N, 7] (each dynamic object's URDF-frame position and x, y, z, w rotation,
+        in build order; PegTransfer's four blocks by peg), ``target`` (which object the task is
+        about), ``goal`` [3] and ``arms`` [arms, 5] (wrist x, y, z, the yaw or pitch the action
+        drives, jaw). A start the scene cannot hold (another task's, an object inside a
+        support, NaN, a wrist out of reach) raises ValueError and keeps the current episode."""
+        try:
+            objects = np.ascontiguousarray(np.asarray(start["objects"], dtype=np.float32).reshape(-1, 7))
+            arms = np.ascontiguousarray(np.asarray(start["arms"], dtype=np.float32).reshape(-1, 5))
+            goal = np.ascontiguousarray(np.asarray(start["goal"], dtype=np.float32).reshape(-1))
+            target = int(start["target"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"a start is a dict of objects [N, 7], target, goal [3] and arms [arms, 5]: {e}") from None
+        if target < 0:
+            raise ValueError(f"target {target} is not an object index")
+        o, ag, g = self._env.reset_from(objects, target, goal, arms)
+        self._last = (o, ag, g)
+        return {"observation": o, "achieved_goal": ag, "desired_goal": g}
+
+    def start(self):
+        """The current episode's start, as ``reset_to`` takes it."""
+        return self._env.start()
+
     def step(self, action):
         a = np.asarray(action, dtype=np.float32)
         if a.ndim > 1 and a.shape[-1] == 1:  # SurRoL squeezes a trailing axis
@@ -177,6 +207,17 @@ def _schematic(task, observation, achieved_goal, desired_goal):
             if 0 <= r < RENDER_HEIGHT and left <= c < left + half:
                 frame[max(r - 4, 0) : r + 5, max(c - 4, left) : min(c + 5, left + half)] = colour
     return frame
+
+
+def reset_to(env, start):
+    """``env.reset()`` from a given start (see ``SurrolEnv.reset_to``), through gym's wrappers:
+    ``TimeLimit`` restarts its 50-step count as on a reset."""
+    inner = env
+    while hasattr(inner, "env"):
+        if hasattr(inner, "_elapsed_steps"):
+            inner._elapsed_steps = 0
+        inner = inner.env
+    return inner.reset_to(start)
 
 
 def surrol_file_name(task, episodes):
@@ -237,6 +278,27 @@ for _id, _task in SURROL_IDS.items():
         )
 
 
+def import_policy(checkpoint, task, out, method="surrol-dex-code", seed=0):
+    """Converts a DEX-code checkpoint (``weights_ep<N>.pth``: its deterministic actor and its
+    ``o_norm`` / ``g_norm``) into our ``policy.safetensors`` at ``out``, so that a policy
+    trained on SurRoL runs in ``acssil eval``, the playground and ``acssil.surrol``. Needs no
+    torch: the checkpoint is read as data (``acssil.dex_checkpoint``). Returns the path."""
+    from . import dex_checkpoint
+
+    task = SURROL_IDS.get(task, task)
+    if task not in _TASK_IDS:
+        raise ValueError(f"unknown task {task!r}; tasks: {', '.join(sorted(_TASK_IDS))} or SurRoL's ids")
+    layers, om, os_, gm, gs, steps = dex_checkpoint.actor_and_normalisers(dex_checkpoint.load(checkpoint))
+    data = _acssil.policy_bytes(task, layers, om, os_, gm, gs, method, steps, int(seed))
+    directory = os.path.dirname(os.path.abspath(out))
+    os.makedirs(directory, exist_ok=True)
+    tmp = out + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, out)
+    return out
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m acssil.surrol", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -244,9 +306,18 @@ def main(argv=None):
     export.add_argument("demos", help="an acssil demo file (acssil demos ..., without --state-only)")
     export.add_argument("--out", default=".", help="a folder (SurRoL's file name) or a .npz path (default: .)")
     export.add_argument("--task", help="the task the file must hold (default: the file's own)")
+    imp = commands.add_parser("import-policy", help="a DEX-code checkpoint (SurRoL-trained) as our policy.safetensors")
+    imp.add_argument("checkpoint", help="the DEX code's model/weights_ep<N>.pth")
+    imp.add_argument("--task", required=True, help="the task it was trained on (ours or SurRoL's id)")
+    imp.add_argument("--out", required=True, help="the policy.safetensors to write")
+    imp.add_argument("--method", default="surrol-dex-code", help="the method named in the file's metadata")
+    imp.add_argument("--seed", type=int, default=0, help="the training seed named in the file's metadata")
     args = parser.parse_args(argv)
     try:
-        print(export_demos(args.demos, args.out, args.task))
+        if args.command == "import-policy":
+            print(import_policy(args.checkpoint, args.task, args.out, args.method, args.seed))
+        else:
+            print(export_demos(args.demos, args.out, args.task))
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

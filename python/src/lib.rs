@@ -3,7 +3,7 @@
 //! playground; `acssil/__init__.py` wraps them as Gymnasium environments.
 
 use acssil_core::env::expert::Expert;
-use acssil_core::env::{self, GoalObs, Task, GOAL_DIM, MAX_STEPS};
+use acssil_core::env::{self, ArmStart, GoalObs, ObjectPose, StartState, Task, GOAL_DIM, MAX_STEPS};
 use acssil_core::io::demos as demo_file;
 use acssil_core::seed::{stream, Rng32, Stream};
 use numpy::{
@@ -30,11 +30,13 @@ struct Episodes {
     env: env::Env,
     seeds: Option<Rng32>,
     expert: Option<Expert>,
+    /// The current episode's start.
+    start: Option<StartState>,
 }
 
 impl Episodes {
     fn new(task: Task) -> Self {
-        Episodes { env: env::Env::new(task), seeds: None, expert: None }
+        Episodes { env: env::Env::new(task), seeds: None, expert: None, start: None }
     }
 
     /// Episode 0 of `acssil eval --seed seed`, or with no seed the next episode of the last.
@@ -43,8 +45,15 @@ impl Episodes {
             self.seeds = Some(stream(s, Stream::Eval));
         }
         let seeds = self.seeds.as_mut().ok_or("the first reset needs a seed")?;
-        let obs = self.env.reset(seeds.next_u64());
+        let start = self.env.draw_start(seeds.next_u64());
+        self.reset_from(start)
+    }
+
+    /// An episode from a given start; a start the scene cannot hold leaves the current one.
+    fn reset_from(&mut self, start: StartState) -> Result<GoalObs, String> {
+        let obs = self.env.reset_from(&start).map_err(|e| e.to_string())?;
         self.expert = Expert::new(&self.env);
+        self.start = Some(start);
         Ok(obs)
     }
 
@@ -122,6 +131,63 @@ impl Env {
     fn expert_action<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let action = self.inner.expert_action().map_err(value_error)?;
         Ok(PyArray1::from_vec(py, action))
+    }
+
+    /// (observation, achieved_goal, desired_goal) of an episode from a given start: `objects`
+    /// [N, 7] (each dynamic object's URDF-frame position and x, y, z, w rotation, in build
+    /// order), the index of the target object, `goal` [3], `arms` [arms, 5] (wrist x, y, z, the
+    /// driven yaw or pitch, jaw). A start the scene cannot hold raises ValueError and leaves
+    /// the current episode as it was.
+    fn reset_from<'py>(
+        &mut self,
+        py: Python<'py>,
+        objects: PyReadonlyArray2<'py, f32>,
+        target: usize,
+        goal: PyReadonlyArray1<'py, f32>,
+        arms: PyReadonlyArray2<'py, f32>,
+    ) -> PyResult<Arrays<'py>> {
+        let rows = |a: &PyReadonlyArray2<'py, f32>, width: usize, what: &str| -> PyResult<Vec<Vec<f32>>> {
+            if a.shape()[1] != width {
+                return Err(value_error(format!("{what} has {} columns, expected {width}", a.shape()[1])));
+            }
+            Ok(a.as_array().rows().into_iter().map(|r| r.to_vec()).collect())
+        };
+        let goal = goal.to_vec()?;
+        let goal: [f32; GOAL_DIM] = goal
+            .as_slice()
+            .try_into()
+            .map_err(|_| value_error(format!("goal has {} values, expected 3", goal.len())))?;
+        let start = StartState {
+            task: self.task,
+            objects: rows(&objects, 7, "objects")?
+                .into_iter()
+                .map(|r| ObjectPose { position: [r[0], r[1], r[2]], rotation: [r[3], r[4], r[5], r[6]] })
+                .collect(),
+            target,
+            goal,
+            arms: rows(&arms, 5, "arms")?
+                .into_iter()
+                .map(|r| ArmStart { position: [r[0], r[1], r[2]], angle: r[3], jaw: r[4] })
+                .collect(),
+        };
+        let inner = &mut self.inner;
+        let obs = py.detach(|| inner.reset_from(start)).map_err(value_error)?;
+        Ok(arrays(py, &obs))
+    }
+
+    /// The current episode's start as a dict of `reset_from`'s arguments.
+    fn start<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let start = self.inner.start.as_ref().ok_or_else(|| value_error("reset the env first"))?;
+        let objects: Vec<Vec<f32>> =
+            start.objects.iter().map(|o| o.position.iter().chain(&o.rotation).copied().collect()).collect();
+        let arms: Vec<Vec<f32>> =
+            start.arms.iter().map(|a| a.position.iter().copied().chain([a.angle, a.jaw]).collect()).collect();
+        let d = PyDict::new(py);
+        d.set_item("objects", PyArray2::from_vec2(py, &objects).map_err(value_error)?)?;
+        d.set_item("target", start.target)?;
+        d.set_item("goal", PyArray1::from_slice(py, &start.goal))?;
+        d.set_item("arms", PyArray2::from_vec2(py, &arms).map_err(value_error)?)?;
+        Ok(d)
     }
 }
 
@@ -382,12 +448,55 @@ fn load_demos<'py>(
     Ok(out)
 }
 
+/// The bytes of a `policy.safetensors` for `task`: the actor's layers as (weight [out, in],
+/// bias [out]) pairs (ReLU between them, tanh after the last), the observation and goal
+/// normalisers (input = clip((clip(x, -200, 200) - mean) / std, -5, 5)) and where it came from.
+/// The file is read back before it is returned, so what it holds is what `acssil eval` loads.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn policy_bytes<'py>(
+    py: Python<'py>,
+    task: &str,
+    layers: Vec<(PyReadonlyArray2<'py, f32>, PyReadonlyArray1<'py, f32>)>,
+    obs_mean: PyReadonlyArray1<'py, f32>,
+    obs_std: PyReadonlyArray1<'py, f32>,
+    goal_mean: PyReadonlyArray1<'py, f32>,
+    goal_std: PyReadonlyArray1<'py, f32>,
+    method: String,
+    steps: u64,
+    seed: u64,
+) -> PyResult<Bound<'py, pyo3::types::PyBytes>> {
+    use acssil_core::io::policy as policy_file;
+    use acssil_core::learn::policy::{Dense, Policy, PolicyInfo};
+    let task = parse_task(task)?;
+    let layers = layers
+        .iter()
+        .map(|(w, b)| {
+            let (fan_out, fan_in) = (w.shape()[0], w.shape()[1]);
+            Ok(Dense { weight: w.as_array().iter().copied().collect(), bias: b.to_vec()?, fan_in, fan_out })
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    let policy = Policy {
+        task,
+        layers,
+        obs_mean: obs_mean.to_vec()?,
+        obs_std: obs_std.to_vec()?,
+        goal_mean: goal_mean.to_vec()?,
+        goal_std: goal_std.to_vec()?,
+        info: PolicyInfo { method, steps, seed },
+    };
+    let bytes = policy_file::to_bytes(&policy).map_err(value_error)?;
+    policy_file::from_bytes(&bytes, task).map_err(value_error)?;
+    Ok(pyo3::types::PyBytes::new(py, &bytes))
+}
+
 #[pymodule]
 fn _acssil(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Env>()?;
     m.add_class::<VecEnv>()?;
     m.add_function(wrap_pyfunction!(compute_reward, m)?)?;
     m.add_function(wrap_pyfunction!(load_demos, m)?)?;
+    m.add_function(wrap_pyfunction!(policy_bytes, m)?)?;
     m.add("TASKS", Task::ALL.map(Task::name).to_vec())?;
     m.add("MAX_STEPS", MAX_STEPS)?;
     Ok(())

@@ -197,5 +197,132 @@ def bad_input_is_refused_with_a_clear_message():
     assert o.returncode != 0 and "in place of surrol.gym, not beside it" in o.stderr, o.stderr
 
 
+@test
+def an_episode_started_from_its_own_start_is_the_same_episode():
+    for env_id, task in SURROL_IDS.items():
+        env = gym.make(env_id)
+        env.seed(11)
+        first = env.reset()
+        start = env.unwrapped.start()
+        expert = [env.get_oracle_action(first)]
+        trace = [env.step(expert[0])[0]["observation"]]
+        for _ in range(20):
+            expert.append(env.get_oracle_action(None))
+            trace.append(env.step(expert[-1])[0]["observation"])
+        again = acssil.surrol.reset_to(env, start)
+        assert np.array_equal(again["observation"], first["observation"]), task
+        for a, o in zip(expert, trace):
+            assert np.array_equal(env.step(a)[0]["observation"], o), task
+        # A start moved 1 cm real to one side starts there.
+        moved = {k: np.array(v, dtype=np.float32) for k, v in start.items() if k != "target"}
+        moved["target"] = start["target"]
+        moved["goal"][0] += 0.05
+        assert np.isclose(acssil.surrol.reset_to(env, moved)["desired_goal"][0], first["desired_goal"][0] + 0.05)
+        _, _, done, _ = env.step(np.zeros(DIMS[task][1], np.float32))
+        assert not done, "reset_to restarts the time limit"
+
+
+@test
+def a_start_the_scene_cannot_hold_is_refused_and_the_episode_kept():
+    env = gym.make("NeedlePick-v0")
+    env.seed(2)
+    obs = env.reset()
+    start = env.unwrapped.start()
+    sunk = dict(start, objects=start["objects"] - np.array([0, 0, 0.05, 0, 0, 0, 0], np.float32))
+    bad = [
+        (sunk, "inside a fixed part of the scene"),
+        (dict(start, goal=np.array([0, np.nan, 0], np.float32)), "not a finite number"),
+        (dict(start, arms=np.zeros((2, 5), np.float32)), "has 1 arm(s), this start has 2"),
+        (dict(start, objects=np.zeros((1, 6), np.float32)), "a start is a dict"),
+        ({"goal": start["goal"]}, "a start is a dict"),
+        (dict(start, target=3), "target object 3"),
+    ]
+    for s, message in bad:
+        try:
+            acssil.surrol.reset_to(env, s)
+            raise AssertionError(f"{message}: accepted")
+        except ValueError as e:
+            assert message in str(e), (message, str(e))
+    assert np.array_equal(env.unwrapped.start()["goal"], start["goal"])
+    assert env.step(np.zeros(5, np.float32))[0]["observation"].shape == obs["observation"].shape
+
+
+FIXTURE = os.path.join(ROOT, "tests", "fixtures", "dex-checkpoint")
+
+
+def _forward(path, o, g):
+    """Our policy file's action, by numpy, as the playground and acssil eval compute it."""
+    from safetensors.numpy import load_file
+
+    t = load_file(path)
+    norm = lambda x, k: np.clip((np.clip(x, -200, 200) - t[k + ".mean"]) / t[k + ".std"], -5, 5)  # noqa: E731
+    x = np.concatenate([norm(o, "obs_norm"), norm(g, "goal_norm")]).astype(np.float32)
+    n = len([k for k in t if k.startswith("actor.layers.") and k.endswith(".weight")])
+    for i in range(n):
+        x = t[f"actor.layers.{i}.weight"] @ x + t[f"actor.layers.{i}.bias"]
+        x = np.maximum(x, 0) if i < n - 1 else np.tanh(x)
+    return x
+
+
+@test
+def a_dex_code_checkpoint_imports_without_torch_and_acts_as_torch_did():
+    assert "torch" not in sys.modules
+    expected = json.load(open(os.path.join(FIXTURE, "expected.json")))
+    with tempfile.TemporaryDirectory() as d:
+        out = os.path.join(d, "policy.safetensors")
+        o = subprocess.run([sys.executable, "-m", "acssil.surrol", "import-policy", os.path.join(FIXTURE, "weights_ep3.pth"),
+                            "--task", "NeedlePick-v0", "--out", out, "--seed", "4"], capture_output=True, text=True)
+        assert o.returncode == 0, o.stderr
+        for case in expected["cases"]:
+            ours = _forward(out, np.array(case["observation"], np.float32), np.array(case["desired_goal"], np.float32))
+            assert np.allclose(ours, case["action"], atol=1e-5), (ours, case["action"])
+        # The file is one acssil eval and the playground load: a policy of the task, 150 steps.
+        r = cli("eval", "--policy", out, "--task", "needle-pick", "--episodes", "2", "--json")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["episodes"] == 2
+        wrong = cli("eval", "--policy", out, "--task", "peg-transfer", "--episodes", "1")
+        assert wrong.returncode == 2 and "needle-pick" in wrong.stderr, wrong.stderr
+    assert "torch" not in sys.modules, "importing a checkpoint loaded torch"
+
+
+@test
+def files_that_are_not_dex_code_checkpoints_are_refused_without_running_them():
+    import pickle
+    import zipfile
+
+    from acssil.dex_checkpoint import DexCheckpointError, load
+
+    with tempfile.TemporaryDirectory() as d:
+        marker = os.path.join(d, "ran")
+
+        class Evil:
+            def __reduce__(self):
+                return (os.system, (f"touch {marker}",))
+
+        evil = os.path.join(d, "evil.pth")
+        with zipfile.ZipFile(evil, "w") as z:
+            z.writestr("archive/data.pkl", pickle.dumps({"state_dict": Evil()}))
+        cases = [(evil, "os"), (os.path.join(FIXTURE, "expected.json"), "not a torch checkpoint")]
+        empty = os.path.join(d, "empty.pth")
+        with zipfile.ZipFile(empty, "w") as z:
+            z.writestr("archive/version", "3")
+        cases.append((empty, "one data.pkl"))
+        for path, message in cases:
+            try:
+                load(path)
+                raise AssertionError(f"{path} was read")
+            except DexCheckpointError as e:
+                assert message in str(e), (message, str(e))
+        assert not os.path.exists(marker), "the checkpoint's pickle ran code"
+        o = subprocess.run([sys.executable, "-m", "acssil.surrol", "import-policy", evil, "--task", "needle-pick", "--out",
+                            os.path.join(d, "p.safetensors")], capture_output=True, text=True)
+        assert o.returncode == 2 and o.stderr.startswith("error: ") and "Traceback" not in o.stderr, o.stderr
+        # A needle-pick actor (19 + 3 inputs, 5 outputs) is not a needle-regrasp policy (35 + 3, 10).
+        out = os.path.join(d, "p.safetensors")
+        o = subprocess.run([sys.executable, "-m", "acssil.surrol", "import-policy", os.path.join(FIXTURE, "weights_ep3.pth"),
+                            "--task", "needle-regrasp", "--out", out], capture_output=True, text=True)
+        assert o.returncode == 2 and "shape" in o.stderr and "Traceback" not in o.stderr, o.stderr
+        assert not os.path.exists(out)
+
 if __name__ == "__main__":
     main()

@@ -1,11 +1,12 @@
 //! The headless command line's library: every subcommand (train, eval, demos, idm-check,
-//! sweep, report, bench), the checkpoint format and the file helpers they share. The `acssil`
+//! sweep, report, fidelity, bench), the checkpoint format and the file helpers they share. The `acssil`
 //! binary parses arguments and calls into it; tests and fuzz harnesses call it directly.
 
 pub mod bench;
 pub mod checkpoint;
 pub mod demos;
 pub mod eval;
+pub mod fidelity;
 pub mod idm_check;
 pub mod metrics;
 pub mod report;

@@ -1,6 +1,6 @@
 //! `acssil`: the headless command line of acssil.
 
-use acssil_trainer::{bench, demos, eval, idm_check, report, sweep, train};
+use acssil_trainer::{bench, demos, eval, fidelity, idm_check, report, sweep, train};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -26,6 +26,9 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// Table I, rliable's aggregates and learning curves from run folders (report.md + SVG).
     Report(report::ReportArgs),
+    /// Replay SurRoL's recorded rollouts in our scenes: tip, object and jaw errors, weld
+    /// timing and outcome agreement per task and kind of sequence.
+    Fidelity(fidelity::FidelityArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -49,6 +52,7 @@ fn main() -> ExitCode {
         Command::IdmCheck(args) => idm_check::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Report(args) => report::run(args),
+        Command::Fidelity(args) => fidelity::run(args),
         Command::Bench { what } => bench::run(what),
     };
     match result {

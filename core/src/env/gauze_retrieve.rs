@@ -6,9 +6,9 @@ use rapier3d::prelude::*;
 
 use super::gripper::{Psm, RotMode};
 use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene};
-use super::{needle_pick, tray, SCALING};
 use super::start::{ArmStart, ObjectPose, StartState};
 use super::Task;
+use super::{needle_pick, tray, SCALING};
 use crate::seed::Rng32;
 
 /// Gauze box size (0.004 x 0.002 x 0.003 m real) and mass.

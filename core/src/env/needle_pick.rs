@@ -6,8 +6,8 @@ use rapier3d::prelude::*;
 
 use super::gripper::{Psm, RotMode};
 use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene};
-use super::tray;
 use super::start::{ArmStart, ObjectPose, StartState};
+use super::tray;
 use super::Task;
 use crate::seed::Rng32;
 

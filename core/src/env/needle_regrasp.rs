@@ -7,9 +7,9 @@ use glam::{Quat, Vec3};
 use super::gripper::{Psm, RotMode, FINGER_RADIUS, TIP_OFFSET};
 use super::needle_pick::{needle_collider, needle_link, NEEDLE_MASS, WIRE_RADIUS};
 use super::scene::{dynamic_body, new_world, ObjectKind, Scene};
-use super::{wrap_angle, SCALING};
 use super::start::{ArmStart, ObjectPose, StartState};
 use super::Task;
+use super::{wrap_angle, SCALING};
 use crate::seed::Rng32;
 
 const DEG: f32 = core::f32::consts::PI / 180.0;

@@ -8,9 +8,9 @@ use rapier3d::prelude::*;
 use super::gripper::{Psm, RotMode};
 use super::needle_pick::workspace;
 use super::scene::{dynamic_body, fixed_box, new_world, yaw_pose, ObjectKind, Scene, FRICTION};
-use super::SCALING;
 use super::start::{ArmStart, ObjectPose, StartState};
 use super::Task;
+use super::SCALING;
 use crate::seed::Rng32;
 
 /// Board centre, full size and top.

@@ -140,12 +140,7 @@ impl StartState {
             let p = Vec3::from_array(a.position);
             let (lo, hi) = (lo - Vec3::splat(REACH_TOLERANCE), hi + Vec3::splat(REACH_TOLERANCE));
             if p.cmplt(lo).any() || p.cmpgt(hi).any() {
-                return Err(StartError::OutOfReach {
-                    arm,
-                    position: a.position,
-                    lo: lo.to_array(),
-                    hi: hi.to_array(),
-                });
+                return Err(StartError::OutOfReach { arm, position: a.position, lo: lo.to_array(), hi: hi.to_array() });
             }
             // SurRoL reads a closed jaw as a few 1e-9 below zero, and a finger forced open
             // against a support up to about 2 rad.
@@ -223,7 +218,9 @@ mod tests {
         let mut sunk = drawn.clone();
         sunk.objects[0].position[2] -= 0.025; // 5 mm real into the pad
         match refuse(&mut env, sunk) {
-            StartError::InsideSupport { index: 0, depth_mm } => assert!(depth_mm > real_mm(MAX_PENETRATION), "{depth_mm}"),
+            StartError::InsideSupport { index: 0, depth_mm } => {
+                assert!(depth_mm > real_mm(MAX_PENETRATION), "{depth_mm}")
+            }
             e => panic!("{e}"),
         }
         let mut nan = drawn.clone();

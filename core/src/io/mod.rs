@@ -3,6 +3,7 @@
 
 pub mod demos;
 pub mod policy;
+pub mod record;
 
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
@@ -54,6 +55,7 @@ pub fn foreign_format(expected: &str, found: Option<&str>) -> String {
         "acssil-demos" => Some("a demo file"),
         "acssil-policy" => Some("a policy file"),
         "acssil-checkpoint" => Some("a training checkpoint"),
+        "acssil-surrol-record" => Some("a SurRoL recording"),
         _ => None,
     };
     match found {
