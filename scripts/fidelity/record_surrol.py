@@ -211,11 +211,22 @@ class Controller:
     def _bimanual_probe(self, obs):
         kind, o = self.kind, obs["observation"]
         if kind == "probe-collide":
-            # PSM2 open, at full speed onto PSM1's wrist; PSM1 holds still.
+            # SurRoL's oracle brings the needle to the middle (its first waypoint), then PSM2,
+            # open, goes at full speed through the needle PSM1 holds: to link 4, the hand-over
+            # point, and 2 cm real beyond it. (The wrists themselves cannot meet: the
+            # workspaces are 14 mm real apart in y after SurRoL's margins.)
+            if self.phase == 0:
+                a = self.oracle(obs)
+                if self.env._waypoints[0] is None or self.t >= 20:
+                    self._next_phase()
+                    link4 = o[23:26]
+                    d = link4 - o[7:10]
+                    self.collide_target = link4 + 0.1 * d / max(np.linalg.norm(d), 1e-9)
+                return a
             a = np.zeros(10)
             a[4], a[9] = -1, 1
-            if self.t < 25:
-                a[5:8] = toward(o[7:10], o[0:3])
+            if self.phase_t <= 15:
+                a[5:8] = toward(o[7:10], self.collide_target)
             return a
         if kind == "probe-carry":
             # PSM1 carries the needle at full speed, out and back.
@@ -333,7 +344,7 @@ def main(argv=None):
                 "command": " ".join(["python", "scripts/fidelity/record_surrol.py"] + (argv or sys.argv[1:])),
                 **prov}
         if policy_path:
-            meta["policy"] = os.path.basename(policy_path)
+            meta["policy"] = policy_path  # as given: relative to the repository root when run from it
         path = os.path.join(args.out, args.task, f"{name}.safetensors")
         save_file(data, path, metadata=meta)
         print(json.dumps({"task": args.task, "kind": name, "episodes": args.episodes,

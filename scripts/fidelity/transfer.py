@@ -1,0 +1,141 @@
+"""Closed-loop transfer between SurRoL and our scenes, from the same starts, and SIMPLER's rank
+agreement over a run's checkpoints.
+
+Each argument is a SurRoL recording of a policy (`record_surrol.py TASK --kinds
+policy:NAME=FILE`), optionally `=POLICY` to name the policy file when the recording's metadata
+path does not resolve. SurRoL's success is the recording's (closed loop in SurRoL, 50
+episodes); ours is the same policy run closed loop in our scene from each recorded SurRoL
+start (`acssil.surrol.reset_to`), and from our own draws (`acssil eval --seed 1000`'s
+episodes) for comparison. Recordings whose kind is `policy-<run>-step<N>` are one run's
+checkpoints: their successes give the Pearson r and the mean maximum rank violation (MMRV) of
+SIMPLER (simpler-env/SimplerEnv, simpler_env/utils/metrics.py).
+
+    python3 scripts/fidelity/transfer.py results/reference/fidelity/*/policy-*.safetensors \\
+        --out results/reference/fidelity/transfer.json
+
+Needs the project's Python package (`pip install ./python`), safetensors and gym 0.15.6.
+"""
+
+import argparse
+import json
+import os
+import re
+import sys
+
+import numpy as np
+from safetensors import safe_open
+from safetensors.numpy import load_file
+
+import acssil.surrol
+
+STEPS = 50
+
+
+def policy_forward(path):
+    t = load_file(path)
+    n = len([k for k in t if k.startswith("actor.layers.") and k.endswith(".weight")])
+
+    def act(o, g):
+        norm = lambda x, k: np.clip((np.clip(x, -200, 200) - t[k + ".mean"]) / t[k + ".std"], -5, 5)  # noqa: E731
+        x = np.concatenate([norm(o, "obs_norm"), norm(g, "goal_norm")]).astype(np.float32)
+        for i in range(n):
+            x = t[f"actor.layers.{i}.weight"] @ x + t[f"actor.layers.{i}.bias"]
+            x = np.maximum(x, 0) if i < n - 1 else np.tanh(x)
+        return x.astype(np.float32)
+
+    return act
+
+
+def run_ours(task, act, starts=None, seed=None, episodes=STEPS):
+    """Success at the final step of each episode: from recorded starts, or `acssil eval`'s own
+    draws for `seed` (episode 0 of `--seed seed` and on)."""
+    env = acssil.surrol.SurrolEnv(task)
+    wins = []
+    if starts is None:
+        env.seed(seed)
+        starts = [None] * episodes
+    for start in starts:
+        obs = env.reset() if start is None else env.reset_to(start)
+        info = {}
+        for _ in range(STEPS):
+            obs, _, _, info = env.step(act(obs["observation"], obs["desired_goal"]))
+        wins.append(bool(info["is_success"]))
+    return wins
+
+
+def starts_of(rec):
+    return [{"objects": rec["objects"][e], "target": int(rec["target"][e]), "goal": rec["goal"][e],
+             "arms": rec["arms"][e]} for e in range(len(rec["seed"]))]
+
+
+def pearson(x, y):
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if x.std() == 0 or y.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def mmrv(real, sim):
+    """SIMPLER's mean maximum rank violation: per policy, the largest real-success gap to a
+    policy the simulator ranks the other way round, averaged over policies."""
+    real, sim = np.asarray(real, float), np.asarray(sim, float)
+    n = len(real)
+    total = 0.0
+    for i in range(n):
+        worst = 0.0
+        for j in range(n):
+            if (sim[i] < sim[j]) != (real[i] < real[j]):
+                worst = max(worst, abs(real[i] - real[j]))
+        total += worst
+    return total / n if n else float("nan")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("recordings", nargs="+", help="RECORDING[=POLICY]")
+    ap.add_argument("--out", help="write the rows and rank agreements as JSON")
+    ap.add_argument("--seed", type=int, default=1000, help="our own draws' seed (acssil eval --seed)")
+    args = ap.parse_args(argv)
+    rows = []
+    for spec in args.recordings:
+        path, _, policy = spec.partition("=")
+        with safe_open(path, "numpy") as f:
+            meta = f.metadata()
+        task, kind = meta["task"], meta["kind"]
+        policy = policy or meta.get("policy", "")
+        if not os.path.exists(policy):
+            print(f"error: {path}: its policy {policy!r} does not exist; pass RECORDING=POLICY", file=sys.stderr)
+            return 2
+        rec = load_file(path)
+        act = policy_forward(policy)
+        surrol = rec["success"][:, -1].astype(bool)
+        same_starts = run_ours(task, act, starts=starts_of(rec))
+        own = run_ours(task, act, seed=args.seed, episodes=len(surrol))
+        row = {"task": task, "kind": kind, "policy": policy, "episodes": int(len(surrol)),
+               "surrol": float(surrol.mean()), "ours_same_starts": float(np.mean(same_starts)),
+               "ours_own_draws": float(np.mean(own)),
+               "episode_agreement": float(np.mean(surrol == np.array(same_starts)))}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    runs = {}
+    for r in rows:
+        m = re.fullmatch(r"policy-(.+)-step(\d+)", r["kind"])
+        if m:
+            runs.setdefault((r["task"], m.group(1)), []).append((int(m.group(2)), r))
+    ranks = []
+    for (task, run), pts in sorted(runs.items()):
+        pts.sort()
+        real = [r["surrol"] for _, r in pts]
+        sim = [r["ours_same_starts"] for _, r in pts]
+        ranks.append({"task": task, "run": run, "steps": [s for s, _ in pts], "surrol": real, "ours": sim,
+                      "pearson_r": pearson(real, sim), "mmrv": mmrv(real, sim)})
+        print(json.dumps(ranks[-1]), flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"rows": rows, "rank_agreement": ranks}, f, indent=1)
+            f.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
