@@ -68,6 +68,9 @@ pub struct EpisodeReplay {
     pub jaw_rad: Vec<Vec<f32>>,
     pub ours_events: Vec<GraspEvent>,
     pub surrol_events: Vec<GraspEvent>,
+    /// How far the object ended from where it started, in each simulator, mm real.
+    pub ours_travel_mm: f32,
+    pub surrol_travel_mm: f32,
     pub ours_success: bool,
     pub surrol_success: bool,
 }
@@ -116,8 +119,14 @@ pub fn replay(env: &mut Env, episode: &RecordedEpisode) -> Result<EpisodeReplay,
         object_mm.push(dist(at(ours), at(theirs)));
         jaw_rad.push((0..arms).map(|i| (ours[7 * i + 6] - theirs[7 * i + 6]).abs()).collect());
     }
+    let travel = |o: &[Vec<f32>]| match (o.first(), o.last()) {
+        (Some(a), Some(b)) => dist(at(a), at(b)),
+        _ => 0.0,
+    };
     Ok(EpisodeReplay {
         seed: episode.seed,
+        ours_travel_mm: travel(&obs),
+        surrol_travel_mm: travel(&episode.obs),
         tip_mm,
         object_mm,
         jaw_rad,
@@ -154,8 +163,15 @@ pub struct KindSummary {
     pub object_mm_median: f32,
     pub object_mm_p95: f32,
     pub object_mm_final_median: f32,
+    /// The object's error right after reset and settling (the start itself).
+    pub object_mm_reset_median: f32,
     pub jaw_rad_median: f32,
     pub jaw_rad_p95: f32,
+    /// The jaw error at the last step (a jaw closed on the object reads its grip).
+    pub jaw_rad_final_median: f32,
+    /// The median distance the object ended from its start, in SurRoL and in ours.
+    pub surrol_travel_mm_median: f32,
+    pub ours_travel_mm_median: f32,
     /// Share of episodes whose weld events all match within ±1 step.
     pub events_agree: f32,
     /// Share of SurRoL's episodes with a weld, and of ours.
@@ -184,6 +200,9 @@ pub fn summarise(recording: &Recording) -> (KindSummary, Vec<EpisodeReplay>) {
     let mut tip_final: Vec<f32> = replays.iter().flat_map(|r| r.tip_mm.last().into_iter().flatten().copied()).collect();
     let mut object: Vec<f32> = replays.iter().flat_map(|r| r.object_mm.iter().copied()).collect();
     let mut object_final: Vec<f32> = replays.iter().filter_map(|r| r.object_mm.last().copied()).collect();
+    let mut object_reset: Vec<f32> = replays.iter().filter_map(|r| r.object_mm.first().copied()).collect();
+    let mut jaw_final: Vec<f32> =
+        replays.iter().flat_map(|r| r.jaw_rad.last().into_iter().flatten().copied()).collect();
     let mut jaw: Vec<f32> = replays.iter().flat_map(|r| r.jaw_rad.iter().flatten().copied()).collect();
     let (tip_mm_median, tip_mm_p95) = median_p95(&mut tip);
     let (object_mm_median, object_mm_p95) = median_p95(&mut object);
@@ -200,8 +219,12 @@ pub fn summarise(recording: &Recording) -> (KindSummary, Vec<EpisodeReplay>) {
         object_mm_median,
         object_mm_p95,
         object_mm_final_median: median_p95(&mut object_final).0,
+        object_mm_reset_median: median_p95(&mut object_reset).0,
         jaw_rad_median,
         jaw_rad_p95,
+        jaw_rad_final_median: median_p95(&mut jaw_final).0,
+        surrol_travel_mm_median: median_p95(&mut replays.iter().map(|r| r.surrol_travel_mm).collect::<Vec<_>>()).0,
+        ours_travel_mm_median: median_p95(&mut replays.iter().map(|r| r.ours_travel_mm).collect::<Vec<_>>()).0,
         events_agree: share(&|r| events_match(&r.ours_events, &r.surrol_events)),
         surrol_grasped: share(&|r| r.surrol_events.iter().any(|e| matches!(e, GraspEvent::Made { .. }))),
         ours_grasped: share(&|r| r.ours_events.iter().any(|e| matches!(e, GraspEvent::Made { .. }))),

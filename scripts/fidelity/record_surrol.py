@@ -346,7 +346,8 @@ def main(argv=None):
         if policy_path:
             meta["policy"] = policy_path  # as given: relative to the repository root when run from it
         path = os.path.join(args.out, args.task, f"{name}.safetensors")
-        save_file(data, path, metadata=meta)
+        save_file(data, path + ".tmp", metadata=meta)  # a half-written file never has the real name
+        os.replace(path + ".tmp", path)
         print(json.dumps({"task": args.task, "kind": name, "episodes": args.episodes,
                           "success": float(data["success"][:, -1].mean()), "seconds": round(seconds, 1),
                           "file": path}), flush=True)

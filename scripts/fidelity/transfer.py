@@ -95,6 +95,7 @@ def main(argv=None):
     ap.add_argument("recordings", nargs="+", help="RECORDING[=POLICY]")
     ap.add_argument("--out", help="write the rows and rank agreements as JSON")
     ap.add_argument("--seed", type=int, default=1000, help="our own draws' seed (acssil eval --seed)")
+    ap.add_argument("--markdown", action="store_true", help="print the rows and rank agreements as markdown tables")
     args = ap.parse_args(argv)
     rows = []
     for spec in args.recordings:
@@ -134,7 +135,27 @@ def main(argv=None):
         with open(args.out, "w") as f:
             json.dump({"rows": rows, "rank_agreement": ranks}, f, indent=1)
             f.write("\n")
+    if args.markdown:
+        print(markdown(rows, ranks))
     return 0
+
+
+def markdown(rows, ranks):
+    out = ["| task | policy | trained in | episodes | SurRoL | ours, same starts | ours, own draws | kept in the other simulator | same outcome per episode |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        # A policy named *surrol* was trained on SurRoL; the others (ours) on our scenes.
+        home = "SurRoL" if "surrol" in r["kind"] else "ours"
+        there, here = (r["ours_same_starts"], r["surrol"]) if home == "SurRoL" else (r["surrol"], r["ours_same_starts"])
+        kept = there / here if here > 0 else float("nan")
+        out.append(f"| {r['task']} | {r['kind'][len('policy-'):]} | {home} | {r['episodes']} | {r['surrol']:.2f} | "
+                   f"{r['ours_same_starts']:.2f} | {r['ours_own_draws']:.2f} | {kept:.2f}x | {r['episode_agreement']:.2f} |")
+    for k in ranks:
+        out.append("")
+        out.append(f"{k['task']} {k['run']}, checkpoints at {', '.join(str(s // 1000) + 'K' for s in k['steps'])}: "
+                   f"SurRoL {', '.join(f'{v:.2f}' for v in k['surrol'])}; ours {', '.join(f'{v:.2f}' for v in k['ours'])}; "
+                   f"Pearson r {k['pearson_r']:.2f}, MMRV {k['mmrv']:.3f}")
+    return "\n".join(out)
 
 
 if __name__ == "__main__":

@@ -140,12 +140,12 @@ pub fn table(report: &FidelityReport) -> String {
         "Scene version {}: SurRoL's recorded actions replayed from SurRoL's starts (errors per step, mm real; jaw in rad)\n\n",
         report.scene_version
     );
-    s.push_str("| task | kind | episodes | tip median / p95 | tip at 50 | object median / p95 | object at 50 | jaw median / p95 | weld events agree | SurRoL / ours grasped | outcome agrees | SurRoL / ours success |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| task | kind | episodes | tip median / p95 | tip at 50 | object median / p95 | object at 50 | object at reset | jaw median / p95 | jaw at 50 | object travel SurRoL / ours | weld events agree | SurRoL / ours grasped | outcome agrees | SurRoL / ours success |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for k in &report.kinds {
         let refused = if k.refused > 0 { format!(" ({} refused)", k.refused) } else { String::new() };
         s.push_str(&format!(
-            "| {} | {} | {}{} | {:.2} / {:.2} | {:.2} | {:.2} / {:.2} | {:.2} | {:.3} / {:.3} | {:.2} | {:.2} / {:.2} | {:.2} | {:.2} / {:.2} |\n",
+            "| {} | {} | {}{} | {:.2} / {:.2} | {:.2} | {:.2} / {:.2} | {:.2} | {:.2} | {:.3} / {:.3} | {:.3} | {:.1} / {:.1} | {:.2} | {:.2} / {:.2} | {:.2} | {:.2} / {:.2} |\n",
             k.task,
             k.kind,
             k.episodes,
@@ -156,8 +156,12 @@ pub fn table(report: &FidelityReport) -> String {
             k.object_mm_median,
             k.object_mm_p95,
             k.object_mm_final_median,
+            k.object_mm_reset_median,
             k.jaw_rad_median,
             k.jaw_rad_p95,
+            k.jaw_rad_final_median,
+            k.surrol_travel_mm_median,
+            k.ours_travel_mm_median,
             k.events_agree,
             k.surrol_grasped,
             k.ours_grasped,
