@@ -293,9 +293,14 @@ def import_policy(checkpoint, task, out, method="surrol-dex-code", seed=0):
     directory = os.path.dirname(os.path.abspath(out))
     os.makedirs(directory, exist_ok=True)
     tmp = out + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, out)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, out)
+    except OSError:
+        if os.path.exists(tmp):  # a half-written file never takes the real name, nor stays
+            os.remove(tmp)
+        raise
     return out
 
 
