@@ -143,7 +143,11 @@ def main(argv=None):
 def markdown(rows, ranks):
     out = ["| task | policy | trained in | episodes | SurRoL | ours, same starts | ours, own draws | kept in the other simulator | same outcome per episode |",
            "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
+    def order(r):
+        m = re.fullmatch(r"policy-(.+)-step(\d+)", r["kind"])
+        return (r["task"], m.group(1) if m else r["kind"], int(m.group(2)) if m else 0)
+
+    for r in sorted(rows, key=order):
         # A policy named *surrol* was trained on SurRoL; the others (ours) on our scenes.
         home = "SurRoL" if "surrol" in r["kind"] else "ours"
         there, here = (r["ours_same_starts"], r["surrol"]) if home == "SurRoL" else (r["surrol"], r["ours_same_starts"])
