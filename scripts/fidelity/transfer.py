@@ -69,9 +69,10 @@ def starts_of(rec):
 
 
 def pearson(x, y):
+    """None where either side is constant (JSON has no NaN)."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     if x.std() == 0 or y.std() == 0:
-        return float("nan")
+        return None
     return float(np.corrcoef(x, y)[0, 1])
 
 
@@ -87,7 +88,7 @@ def mmrv(real, sim):
             if (sim[i] < sim[j]) != (real[i] < real[j]):
                 worst = max(worst, abs(real[i] - real[j]))
         total += worst
-    return total / n if n else float("nan")
+    return total / n
 
 
 def main(argv=None):
@@ -125,6 +126,8 @@ def main(argv=None):
             runs.setdefault((r["task"], m.group(1)), []).append((int(m.group(2)), r))
     ranks = []
     for (task, run), pts in sorted(runs.items()):
+        if len(pts) < 3:  # a ranking needs a few checkpoints
+            continue
         pts.sort()
         real = [r["surrol"] for _, r in pts]
         sim = [r["ours_same_starts"] for _, r in pts]
@@ -158,7 +161,7 @@ def markdown(rows, ranks):
         out.append("")
         out.append(f"{k['task']} {k['run']}, checkpoints at {', '.join(str(s // 1000) + 'K' for s in k['steps'])}: "
                    f"SurRoL {', '.join(f'{v:.2f}' for v in k['surrol'])}; ours {', '.join(f'{v:.2f}' for v in k['ours'])}; "
-                   f"Pearson r {k['pearson_r']:.2f}, MMRV {k['mmrv']:.3f}")
+                   f"Pearson r {'undefined' if k['pearson_r'] is None else format(k['pearson_r'], '.2f')}, MMRV {k['mmrv']:.3f}")
     return "\n".join(out)
 
 
