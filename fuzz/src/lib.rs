@@ -56,11 +56,11 @@ pub fn start(data: &[u8]) {
             goal: [v[1], v[2], v[3]],
             objects: v[4..4 + 7 * objects]
                 .chunks_exact(7)
-                .map(|c| ObjectPose { position: [c[0], c[1], c[2]], rotation: [c[3], c[4], c[5], c[6]] })
+                .map(|c| ObjectPose::from_row(c.try_into().expect("chunks of 7")))
                 .collect(),
             arms: v[4 + 7 * objects..need]
                 .chunks_exact(5)
-                .map(|c| ArmStart { position: [c[0], c[1], c[2]], angle: c[3], jaw: c[4] })
+                .map(|c| ArmStart::from_row(c.try_into().expect("chunks of 5")))
                 .collect(),
         };
         let mut env = Env::new(task);

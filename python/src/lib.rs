@@ -160,14 +160,14 @@ impl Env {
         let start = StartState {
             task: self.task,
             objects: rows(&objects, 7, "objects")?
-                .into_iter()
-                .map(|r| ObjectPose { position: [r[0], r[1], r[2]], rotation: [r[3], r[4], r[5], r[6]] })
+                .iter()
+                .map(|r| ObjectPose::from_row(r.as_slice().try_into().expect("rows of 7")))
                 .collect(),
             target,
             goal,
             arms: rows(&arms, 5, "arms")?
-                .into_iter()
-                .map(|r| ArmStart { position: [r[0], r[1], r[2]], angle: r[3], jaw: r[4] })
+                .iter()
+                .map(|r| ArmStart::from_row(r.as_slice().try_into().expect("rows of 5")))
                 .collect(),
         };
         let inner = &mut self.inner;
@@ -178,10 +178,8 @@ impl Env {
     /// The current episode's start as a dict of `reset_from`'s arguments.
     fn start<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let start = self.inner.start.as_ref().ok_or_else(|| value_error("reset the env first"))?;
-        let objects: Vec<Vec<f32>> =
-            start.objects.iter().map(|o| o.position.iter().chain(&o.rotation).copied().collect()).collect();
-        let arms: Vec<Vec<f32>> =
-            start.arms.iter().map(|a| a.position.iter().copied().chain([a.angle, a.jaw]).collect()).collect();
+        let objects: Vec<Vec<f32>> = start.objects.iter().map(|o| o.row().to_vec()).collect();
+        let arms: Vec<Vec<f32>> = start.arms.iter().map(|a| a.row().to_vec()).collect();
         let d = PyDict::new(py);
         d.set_item("objects", PyArray2::from_vec2(py, &objects).map_err(value_error)?)?;
         d.set_item("target", start.target)?;

@@ -28,22 +28,10 @@ from safetensors.numpy import load_file
 
 import acssil.surrol
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from record_surrol import policy_actor  # noqa: E402  (the same forward pass SurRoL's side ran)
+
 STEPS = 50
-
-
-def policy_forward(path):
-    t = load_file(path)
-    n = len([k for k in t if k.startswith("actor.layers.") and k.endswith(".weight")])
-
-    def act(o, g):
-        norm = lambda x, k: np.clip((np.clip(x, -200, 200) - t[k + ".mean"]) / t[k + ".std"], -5, 5)  # noqa: E731
-        x = np.concatenate([norm(o, "obs_norm"), norm(g, "goal_norm")]).astype(np.float32)
-        for i in range(n):
-            x = t[f"actor.layers.{i}.weight"] @ x + t[f"actor.layers.{i}.bias"]
-            x = np.maximum(x, 0) if i < n - 1 else np.tanh(x)
-        return x.astype(np.float32)
-
-    return act
 
 
 def run_ours(task, act, starts=None, seed=None, episodes=STEPS):
@@ -58,7 +46,7 @@ def run_ours(task, act, starts=None, seed=None, episodes=STEPS):
         obs = env.reset() if start is None else env.reset_to(start)
         info = {}
         for _ in range(STEPS):
-            obs, _, _, info = env.step(act(obs["observation"], obs["desired_goal"]))
+            obs, _, _, info = env.step(act(obs))
         wins.append(bool(info["is_success"]))
     return wins
 
@@ -109,7 +97,7 @@ def main(argv=None):
             print(f"error: {path}: its policy {policy!r} does not exist; pass RECORDING=POLICY", file=sys.stderr)
             return 2
         rec = load_file(path)
-        act = policy_forward(policy)
+        act = policy_actor(policy)
         surrol = rec["success"][:, -1].astype(bool)
         same_starts = run_ours(task, act, starts=starts_of(rec))
         own = run_ours(task, act, seed=args.seed, episodes=len(surrol))

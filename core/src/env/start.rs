@@ -30,6 +30,16 @@ impl ObjectPose {
     pub fn pose(&self) -> Pose {
         Pose::from_parts(Vec3::from_array(self.position), Quat::from_array(self.rotation))
     }
+
+    /// The flat row recordings, fuzz inputs and Python use: position, then x, y, z, w.
+    pub fn from_row(r: &[f32; 7]) -> Self {
+        ObjectPose { position: [r[0], r[1], r[2]], rotation: [r[3], r[4], r[5], r[6]] }
+    }
+
+    pub fn row(&self) -> [f32; 7] {
+        let (p, q) = (self.position, self.rotation);
+        [p[0], p[1], p[2], q[0], q[1], q[2], q[3]]
+    }
 }
 
 /// A tool at the start: its wrist (the observation's psm.x, .y, .z), the angle its action's 4th
@@ -40,6 +50,18 @@ pub struct ArmStart {
     pub position: [f32; 3],
     pub angle: f32,
     pub jaw: f32,
+}
+
+impl ArmStart {
+    /// The flat row recordings, fuzz inputs and Python use: wrist x, y, z, angle, jaw.
+    pub fn from_row(r: &[f32; 5]) -> Self {
+        ArmStart { position: [r[0], r[1], r[2]], angle: r[3], jaw: r[4] }
+    }
+
+    pub fn row(&self) -> [f32; 5] {
+        let p = self.position;
+        [p[0], p[1], p[2], self.angle, self.jaw]
+    }
 }
 
 /// Everything an episode starts from. Objects are listed in the order the task builds them

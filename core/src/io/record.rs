@@ -116,13 +116,13 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Recording, RecordFileError> {
             task,
             objects: objects[i * n * 7..(i + 1) * n * 7]
                 .chunks_exact(7)
-                .map(|c| ObjectPose { position: [c[0], c[1], c[2]], rotation: [c[3], c[4], c[5], c[6]] })
+                .map(|c| ObjectPose::from_row(c.try_into().expect("chunks of 7")))
                 .collect(),
             target: index(i, "target", target[i], n)?,
             goal: [goal[i * 3], goal[i * 3 + 1], goal[i * 3 + 2]],
             arms: arm[i * arms * 5..(i + 1) * arms * 5]
                 .chunks_exact(5)
-                .map(|c| ArmStart { position: [c[0], c[1], c[2]], angle: c[3], jaw: c[4] })
+                .map(|c| ArmStart::from_row(c.try_into().expect("chunks of 5")))
                 .collect(),
         };
         let held = held[i * s..(i + 1) * s]
