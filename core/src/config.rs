@@ -522,6 +522,17 @@ pub struct Config {
     pub replay: ReplayConfig,
     pub idm: IdmConfig,
     pub train: TrainConfig,
+    pub compute: ComputeConfig,
+}
+
+/// How the arithmetic runs: the GEMM kernels (`learn::kernels`). How-only: `native` and
+/// `portable` train the same method and differ only in float summation order.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ComputeConfig {
+    /// `native` (the default: AVX-512 where the CPU has it) or `portable` (AVX2+FMA: the
+    /// same bits on every x86_64 machine, and the kernels of every run made before issue 56).
+    pub kernels: crate::learn::kernels::KernelChoice,
 }
 
 impl Default for Config {
@@ -539,6 +550,7 @@ impl Default for Config {
             replay: ReplayConfig::default(),
             idm: IdmConfig::default(),
             train: TrainConfig::default(),
+            compute: ComputeConfig::default(),
         }
     }
 }
@@ -622,14 +634,16 @@ fn non_finite_key(value: &serde_json::Value, prefix: &str) -> Option<String> {
 }
 
 /// Settings that choose how, not what, is computed: the k-NN search (every backend is exact,
-/// the same neighbours ties included). Runs that differ only in these are runs of one setting.
-pub const HOW_ONLY_KEYS: [&str; 1] = ["ssil.knn"];
+/// the same neighbours ties included) and the GEMM kernels (the same arithmetic in another
+/// summation order). Runs that differ only in these are runs of one setting.
+pub const HOW_ONLY_KEYS: [&str; 2] = ["ssil.knn", "compute.kernels"];
 
 /// `cfg` with every `HOW_ONLY_KEYS` setting at its default: two configs that train the same
 /// thing map to the same value.
 pub fn without_how_only(cfg: &Config) -> Config {
     let mut c = cfg.clone();
     c.ssil.knn = SsilConfig::default().knn;
+    c.compute = ComputeConfig::default();
     c
 }
 
@@ -670,6 +684,12 @@ mod how_only_tests {
         assert_eq!((held.as_str(), wanted.as_str()), ("\"kd-tree\"", "\"auto\""));
         assert_eq!(first_substantive_difference(&tree, &Config::default()), None);
         assert_eq!(without_how_only(&tree), without_how_only(&Config::default()));
+        let mut portable = tree.clone();
+        portable.compute.kernels = crate::learn::kernels::KernelChoice::Portable;
+        let (key, held, _) = first_difference(&portable, &Config::default()).unwrap();
+        assert_eq!((key.as_str(), held.as_str()), ("compute.kernels", "\"portable\""));
+        assert!(HOW_ONLY_KEYS.contains(&key.as_str()));
+        assert_eq!(first_substantive_difference(&portable, &Config::default()), None);
         let mut k10 = tree.clone();
         k10.ssil.k_neighbours = 10;
         assert_eq!(

@@ -8,6 +8,7 @@ use acssil_core::config::Method;
 use acssil_core::demos::{collect, LearnerDemos};
 use acssil_core::env::{Task, GOAL_DIM, MAX_STEPS};
 use acssil_core::learn::losses::{amp_style_reward, awac_weights, discriminator_input_gradient, squashed_log_prob};
+use acssil_core::learn::kernels::Kernels;
 use acssil_core::learn::mlp::Mlp;
 use acssil_core::learn::replay::Replay;
 use acssil_core::learn::sac::Sac;
@@ -57,7 +58,7 @@ fn amp_style_reward_worked_numbers() {
 #[test]
 fn discriminator_gradient_matches_finite_differences() {
     let dev = Device::Cpu;
-    let disc = Mlp::new(&[4, 6, 6, 1], &mut Rng32::from_seed(8), &dev).unwrap();
+    let disc = Mlp::new(&[4, 6, 6, 1], Kernels::native(), &mut Rng32::from_seed(8), &dev).unwrap();
     let x = [0.3f32, -0.2, 0.5, 0.1];
     let g = col(&discriminator_input_gradient(&disc, &Tensor::from_slice(&x, (1, 4), &dev).unwrap()).unwrap());
     for i in 0..4 {

@@ -3,6 +3,7 @@
 use std::time::Instant;
 
 use acssil_core::env::Task;
+use acssil_core::learn::kernels::{self, Kernels};
 use acssil_core::rollout::{time_episodes, DigestPolicy};
 use acssil_core::seed::{stream, Stream};
 use clap::{Args, Subcommand};
@@ -107,12 +108,41 @@ fn bench_trainer(
     Ok((t, per_episode))
 }
 
+/// This core's sgemm speed on given kernels, in GFLOP/s: the best of several timed blocks.
+#[derive(Clone, Copy)]
+struct SgemmPeak {
+    /// A hidden layer's forward product, [128 x 256] times a [256 x 256] weight read
+    /// transposed: the update's commonest shape, operands in cache.
+    at_update_shape: f64,
+    /// 1024-cube, row-major operands: the kernels' speed where packing is amortised.
+    large: f64,
+}
+
+fn sgemm_peak(kernels: Kernels) -> SgemmPeak {
+    let best = |(m, n, k): (usize, usize, usize), reps: usize, rhs_strides: (usize, usize)| {
+        let mut rng = stream(11, Stream::Noise);
+        let a: Vec<f32> = (0..m * k).map(|_| rng.normal()).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.normal()).collect();
+        let mut fastest = f64::INFINITY;
+        for _ in 0..5 {
+            let t0 = Instant::now();
+            for _ in 0..reps {
+                std::hint::black_box(kernels.product((m, n, k), &a, (k, 1), &b, rhs_strides).ok());
+            }
+            fastest = fastest.min(t0.elapsed().as_secs_f64() / reps as f64);
+        }
+        2.0 * (m * n * k) as f64 / fastest / 1e9
+    };
+    SgemmPeak { at_update_shape: best((128, 256, 256), 200, (1, 256)), large: best((1024, 1024, 1024), 3, (1024, 1)) }
+}
+
 /// One k-NN search of a query row: (squared distance, key index) pairs.
 type Search<'a> = dyn Fn(&[f32]) -> Vec<(f32, usize)> + 'a;
 
 pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
     use acssil_core::config::Method;
     let methods = args.method.map(|m| vec![m]).unwrap_or_else(|| Method::ALL.to_vec());
+    let mut peaks = std::collections::BTreeMap::new();
     let start = Instant::now();
     let clock = move || start.elapsed().as_secs_f64();
     for method in methods {
@@ -129,24 +159,40 @@ pub fn update_bench(args: UpdateBenchArgs) -> anyhow::Result<()> {
         for i in 0..20 {
             iteration(&mut t, i)?;
         }
+        let kernels = Kernels::resolve(t.learner.cfg().compute.kernels).map_err(anyhow::Error::msg)?;
+        let peak = *peaks.entry(kernels.name()).or_insert_with(|| sgemm_peak(kernels));
+        let flops_before = kernels::flops_so_far();
         let t0 = Instant::now();
         let mut knn = 0.0;
         for i in 0..args.iterations {
             knn += iteration(&mut t, i)?;
         }
         let ms = t0.elapsed().as_secs_f64() * 1e3 / args.iterations as f64;
+        // Every product the iterations ran (the networks' and the k-NN's), counted as they ran.
+        let flops = (kernels::flops_so_far() - flops_before) as f64 / args.iterations as f64;
+        let gflops = flops / (ms * 1e6);
         let threads = candle_core::utils::get_num_threads();
         let line = serde_json::json!({
             "bench": "update", "task": args.task.name(), "method": method.name(), "batch": 128,
             "threads": threads, "knn": t.learner.cfg().ssil.knn, "ms_per_update": ms,
             "knn_ms_per_update": knn * 1e3 / args.iterations as f64,
+            "kernels": kernels.name(), "mflop_per_update": flops / 1e6, "gflop_per_s": gflops,
+            "sgemm_peak_gflop_per_s": peak.at_update_shape, "sgemm_1024_gflop_per_s": peak.large,
+            "fraction_of_peak": gflops / peak.at_update_shape,
         });
         if args.json {
             println!("{line}")
-        } else if knn > 0.0 {
-            println!("{method}: {ms:.2} ms per update ({threads} threads, k-NN by {:?})", t.learner.cfg().ssil.knn)
         } else {
-            println!("{method}: {ms:.2} ms per update ({threads} threads)")
+            let search = if knn > 0.0 { format!(", k-NN by {:?}", t.learner.cfg().ssil.knn) } else { String::new() };
+            println!(
+                "{method}: {ms:.2} ms per update ({threads} threads{search}), {:.0} MFLOP at {gflops:.1} GFLOP/s: \
+                 {:.0}% of this core's sgemm at 128x256x256 on {} ({:.1} GFLOP/s; 1024-cube {:.1})",
+                flops / 1e6,
+                100.0 * gflops / peak.at_update_shape,
+                kernels.name(),
+                peak.at_update_shape,
+                peak.large
+            )
         }
     }
     // k-NN per batch of 128 queries: kiddo against brute force, same keys, same queries.

@@ -9,6 +9,7 @@ use acssil_core::config::{Config, DemoReplay, Guidance, Method, RETIRED_DEMO_TRA
 use acssil_core::demos::{DemoSet, LearnerDemos, StateDemos};
 use acssil_core::env::Task;
 use acssil_core::learn::eval::evaluate;
+use acssil_core::learn::kernels::Kernels;
 use acssil_core::learn::trainer::Trainer;
 use anyhow::{bail, Context};
 use clap::Args;
@@ -81,6 +82,35 @@ fn load_demos(cfg: &Config, path: Option<&Path>) -> anyhow::Result<StateDemos> {
         .with_context(|| format!("demos {}", path.display()))?;
     let n = demo_episodes(cfg, demos.episodes, &path)?;
     Ok(demos.first_episodes(n))
+}
+
+/// The GEMM kernels `compute.kernels` names on this CPU.
+fn kernels(cfg: &Config) -> anyhow::Result<Kernels> {
+    Kernels::resolve(cfg.compute.kernels).map_err(anyhow::Error::msg)
+}
+
+/// A run resumed on a CPU whose kernels differ from those it ran on so far (a `native` run
+/// moved between an AVX-512 and an AVX2 machine) continues on the new ones and says so in
+/// run.json, `kernels_after_resume`: from that step its numbers are not the ones a run on
+/// one machine gives. Runs from before `compute.kernels` name none and ran on AVX2+FMA.
+fn note_resumed_kernels(dir: &Path, run: serde_json::Value, cfg: &Config, step: u64) -> anyhow::Result<serde_json::Value> {
+    let now = kernels(cfg)?.name();
+    let latest = run["kernels_after_resume"]
+        .as_array()
+        .and_then(|a| a.last())
+        .map_or(&run["kernels"], |last| &last["kernels"])
+        .as_str()
+        .unwrap_or(Kernels::Avx2Fma.name());
+    if latest == now {
+        return Ok(run);
+    }
+    eprintln!("acssil train: this run used {latest} kernels until step {step} and continues on {now} (this CPU's)");
+    let mut run = run;
+    let mut changes = run["kernels_after_resume"].as_array().cloned().unwrap_or_default();
+    changes.push(serde_json::json!({ "step": step, "kernels": now }));
+    run["kernels_after_resume"] = changes.into();
+    crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
+    Ok(run)
 }
 
 /// The demos with their actions, for `replay.demos = "recorded"` only.
@@ -218,6 +248,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             if let Some(s) = args.steps {
                 trainer.learner.cfg_mut().train.steps = s;
             }
+            let run = note_resumed_kernels(dir, run, trainer.cfg(), trainer.env_steps)?;
             if args.keep_demos && !trainer.cfg().replay.keep_demos {
                 let ReplayDemos::Recorded(set) = stored else {
                     bail!(acssil_core::config::KEEP_DEMOS_NEEDS_RECORDED);
@@ -260,6 +291,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 "replay_keep_demos": cfg.replay.keep_demos,
                 "ssil_memory": cfg.ssil.memory.name(),
                 "ssil_penalty": cfg.ssil.penalty.name(),
+                "kernels": kernels(&cfg)?.name(),
             });
             crate::write_atomically(&dir.join("run.json"), serde_json::to_string_pretty(&run)?.as_bytes())?;
             crate::write_atomically(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
@@ -282,13 +314,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         _ => String::new(),
     };
     eprintln!(
-        "acssil train: {} {} seed {}, replay.demos = {}{}{reading}, {} steps, run folder {}",
+        "acssil train: {} {} seed {}, replay.demos = {}{}{reading}, {} steps, {} kernels, run folder {}",
         cfg.task,
         cfg.method,
         cfg.seed,
         cfg.replay.demos,
         if cfg.replay.keep_demos { " (kept: never replaced)" } else { "" },
         cfg.train.steps,
+        kernels(&cfg)?.name(),
         dir.display()
     );
     let mut metrics = std::fs::OpenOptions::new().append(true).open(dir.join("metrics.csv"))?;

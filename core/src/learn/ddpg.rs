@@ -9,6 +9,7 @@ use candle_core::{Device, Tensor, Var};
 use crate::config::{ActionDistance, Config, DemoReplay, Guidance, Method, PenaltyPlacement, SsilMemory};
 use crate::demos::LearnerDemos;
 use crate::env::{Task, GOAL_DIM};
+use crate::learn::kernels::Kernels;
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::knn::Matcher;
 use crate::learn::labels::{SsilLabels, TransitionDistances};
@@ -146,10 +147,11 @@ impl Ddpg {
             return Err(LearnError::Config("k_neighbours, dex_k, batch_size and hidden must be at least 1".into()));
         }
         let device = Device::Cpu;
+        let kernels = Kernels::resolve(cfg.compute.kernels).map_err(LearnError::Config)?;
         let (o, a, h) = (task.obs_dim(), task.act_dim(), cfg.ddpg.hidden);
         let mut init = stream(cfg.seed, Stream::Init);
-        let actor = Mlp::new(&[o + GOAL_DIM, h, h, h, a], &mut init, &device)?;
-        let critic = Mlp::new(&[o + GOAL_DIM + a, h, h, h, 1], &mut init, &device)?;
+        let actor = Mlp::new(&[o + GOAL_DIM, h, h, h, a], kernels, &mut init, &device)?;
+        let critic = Mlp::new(&[o + GOAL_DIM + a, h, h, h, 1], kernels, &mut init, &device)?;
         let mut learner = Ddpg {
             actor_target: actor.duplicate()?,
             critic_target: critic.duplicate()?,

@@ -23,6 +23,7 @@ use crate::config::IdmConfig;
 use crate::demos::DemoSet;
 use crate::env::gripper::{jaw_closes, JAW_OPEN};
 use crate::env::{Task, MAX_STEPS};
+use crate::learn::kernels::Kernels;
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::mlp::{add_named, Adam, Mlp};
 use crate::learn::norm::{normalize_into, Normalizer};
@@ -89,7 +90,7 @@ pub struct InverseDynamics {
 }
 
 impl InverseDynamics {
-    pub fn new(task: Task, cfg: &IdmConfig, seed: u64) -> Result<InverseDynamics> {
+    pub fn new(task: Task, cfg: &IdmConfig, seed: u64, kernels: Kernels) -> Result<InverseDynamics> {
         if cfg.hidden == 0 || cfg.batch_size == 0 || cfg.relabel_every_episodes == 0 {
             return Err(LearnError::Config(
                 "idm.hidden, idm.batch_size and idm.relabel_every_episodes must be at least 1".into(),
@@ -101,7 +102,7 @@ impl InverseDynamics {
         sizes.push(a);
         let device = Device::Cpu;
         let mut rng = stream(seed, Stream::Idm);
-        let net = Mlp::new(&sizes, &mut rng, &device)?;
+        let net = Mlp::new(&sizes, kernels, &mut rng, &device)?;
         Ok(InverseDynamics {
             task,
             cfg: cfg.clone(),
@@ -429,7 +430,7 @@ mod tests {
 
     #[test]
     fn inputs_and_targets_worked_numbers() {
-        let mut idm = InverseDynamics::new(Task::NeedlePick, &small(), 1).unwrap();
+        let mut idm = InverseDynamics::new(Task::NeedlePick, &small(), 1, Kernels::Generic).unwrap();
         // Step changes: mean 0, std 0.5 in every dimension.
         idm.delta_norm.update(&[[-0.5f32; 19], [0.5; 19]].concat());
         let (mut s, mut s2) = ([2.0f32; 19], [2.25f32; 19]);
@@ -438,7 +439,7 @@ mod tests {
         assert_eq!(x.len(), 19 + 2);
         assert!(x.iter().take(19).enumerate().all(|(i, v)| i == 6 || (v - 0.5).abs() < 1e-6), "0.25 / 0.5: {x:?}");
         assert_eq!(&x[19..], &[-1.0, 0.0], "the jaw before and after, closed -1 to open 1");
-        let two_arms = InverseDynamics::new(Task::NeedleRegrasp, &small(), 1).unwrap();
+        let two_arms = InverseDynamics::new(Task::NeedleRegrasp, &small(), 1, Kernels::Generic).unwrap();
         assert_eq!(two_arms.jaws, vec![6, 13], "psm1.jaw and psm2.jaw");
         let t = idm.targets(&[0.3, -0.2, 0.5, 0.1, -0.4, 0.3, -0.2, 0.5, 0.1, 0.0]);
         assert_eq!(t, vec![0.3, -0.2, 0.5, 0.1, -1.0, 0.3, -0.2, 0.5, 0.1, 1.0], "jaws become signs; 0 opens");
@@ -451,7 +452,7 @@ mod tests {
     #[test]
     fn regression_recovers_toy_actions() {
         let task = Task::NeedlePick;
-        let mut idm = InverseDynamics::new(task, &small(), 3).unwrap();
+        let mut idm = InverseDynamics::new(task, &small(), 3, Kernels::Generic).unwrap();
         let mut replay = Replay::new(task, 200 * T);
         let mut rng = Rng32::from_seed(11);
         for _ in 0..200 {
@@ -483,7 +484,7 @@ mod tests {
     #[test]
     fn labels_fill_demo_slots_only() {
         let task = Task::NeedlePick;
-        let mut idm = InverseDynamics::new(task, &small(), 5).unwrap();
+        let mut idm = InverseDynamics::new(task, &small(), 5, Kernels::Generic).unwrap();
         let mut replay = Replay::new(task, 3 * T);
         let mut rng = Rng32::from_seed(2);
         let demo = Episode { actions: vec![7.0; T * 5], ..toy_episode(&mut rng) };
@@ -513,7 +514,7 @@ mod tests {
     fn labels_compared_per_phase_of_the_episode() {
         let task = Task::NeedlePick;
         let (o, a) = (task.obs_dim(), task.act_dim());
-        let idm = InverseDynamics::new(task, &small(), 1).unwrap();
+        let idm = InverseDynamics::new(task, &small(), 1, Kernels::Generic).unwrap();
         let recorded: Vec<f32> = (0..T * a).map(|i| if i % a == 4 { 1.0 } else { 0.1 }).collect();
         let set = DemoSet {
             task,
@@ -544,7 +545,7 @@ mod tests {
     #[test]
     fn readable_marks_motions_pushed_past_the_reach_box() {
         let task = Task::NeedleRegrasp;
-        let idm = InverseDynamics::new(task, &small(), 1).unwrap();
+        let idm = InverseDynamics::new(task, &small(), 1, Kernels::Generic).unwrap();
         let reach = task.wrist_reach();
         let (lo1, hi1, lo2) = (reach[0].0, reach[0].1, reach[1].0);
         let mut s2 = vec![0.0f32; task.obs_dim()];
@@ -588,7 +589,7 @@ mod tests {
         let o = 19;
         let (test_obs, test_next) = (&test.obs[..T * o], &test.obs[o..]);
         let learnt_error = |mask_clamped: bool| {
-            let mut idm = InverseDynamics::new(task, &IdmConfig { mask_clamped, ..small() }, 3).unwrap();
+            let mut idm = InverseDynamics::new(task, &IdmConfig { mask_clamped, ..small() }, 3, Kernels::Generic).unwrap();
             let mut replay = Replay::new(task, 200 * T);
             let mut rng = Rng32::from_seed(5);
             for ep in &episodes {
@@ -617,7 +618,7 @@ mod tests {
     #[test]
     fn same_seed_same_model() {
         let build = || {
-            let mut idm = InverseDynamics::new(Task::NeedlePick, &small(), 8).unwrap();
+            let mut idm = InverseDynamics::new(Task::NeedlePick, &small(), 8, Kernels::Generic).unwrap();
             let mut replay = Replay::new(Task::NeedlePick, 5 * T);
             let mut rng = Rng32::from_seed(1);
             for _ in 0..5 {

@@ -10,6 +10,8 @@ use std::num::NonZero;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
+use crate::learn::kernels::Kernels;
+
 /// The keys of the demo-state search in a normalised input space (ac-ssil.md): per state,
 /// [norm_o(o_E), norm_g(g_E)], or norm_o(o_E) alone for `MatchSpace::Obs`. Returns the flat
 /// keys and their dimension. Training and the playground key the demos with this one function.
@@ -96,7 +98,7 @@ pub struct Matcher {
     /// [q, 1] is |k|² - 2 q·k, the squared distance less the query's own |q|², which ranks
     /// the keys as the distance does, straight out of the gemm with no pass of its own.
     /// Beside them the largest |k|², which bounds the product's rounding error.
-    gemm: Option<(candle_core::Tensor, f32)>,
+    gemm: Option<(Vec<f32>, f32)>,
 }
 
 impl Matcher {
@@ -122,8 +124,7 @@ impl Matcher {
                     .zip(&norms)
                     .flat_map(|(k, &n)| k.iter().map(|v| -2.0 * v).chain([n]))
                     .collect();
-                let t = candle_core::Tensor::from_vec(rows, (keys.len() / dim, dim + 1), &candle_core::Device::Cpu);
-                Some((t.ok()?, largest))
+                Some((rows, largest))
             })
             .flatten();
         Matcher { dim, keys, tree, gemm }
@@ -146,21 +147,15 @@ impl Matcher {
             let b = chunk.len() / self.dim;
             let augmented: Vec<f32> =
                 chunk.chunks_exact(self.dim).flat_map(|q| q.iter().copied().chain([1.0])).collect();
-            let scores = candle_core::Tensor::from_vec(augmented, (b, self.dim + 1), keys.device())
-                .and_then(|q| q.matmul(&keys.t()?));
-            let Ok(scores) = scores else {
+            // The fastest kernels: the answers are exact whatever the summation order (the
+            // shortlist's bound covers it), so a portable run needs no portable search.
+            let width = self.dim + 1;
+            let product = Kernels::native().product((b, self.len(), width), &augmented, (width, 1), keys, (1, width));
+            let Ok(v) = product else {
                 found.extend(chunk.chunks_exact(self.dim).map(|q| self.brute_force(q, k)));
                 continue;
             };
-            // Read the product where it lies rather than copying its floats out.
-            let (storage, layout) = scores.storage_and_layout();
-            let (candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)), Some((start, end))) =
-                (&*storage, layout.contiguous_offsets())
-            else {
-                found.extend(chunk.chunks_exact(self.dim).map(|q| self.brute_force(q, k)));
-                continue;
-            };
-            for (q, row) in chunk.chunks_exact(self.dim).zip(v[start..end].chunks_exact(self.len())) {
+            for (q, row) in chunk.chunks_exact(self.dim).zip(v.chunks_exact(self.len())) {
                 found.push(self.select(q, row, k, *largest_norm));
             }
         }

@@ -5,6 +5,7 @@ use candle_core::{Tensor, D};
 
 use crate::config::ActionDistance;
 use crate::learn::error::Result;
+use crate::learn::ops::matmul;
 
 /// d(a, b) per row as a [B, 1] tensor: ||a - b||² / A, or ||a - b||₂.
 pub fn action_distance(a: &Tensor, b: &Tensor, kind: ActionDistance) -> Result<Tensor> {
@@ -203,14 +204,14 @@ pub fn discriminator_input_gradient(disc: &crate::learn::mlp::Mlp, x: &Tensor) -
     let mut h = x.clone();
     let last = disc.layers.len() - 1;
     for (w, b) in &disc.layers[..last] {
-        h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?.tanh()?;
+        h = matmul(disc.kernels, &h, &w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?.tanh()?;
         hidden.push(h.clone());
     }
     // dD/dh_last = w_last (one output): [1, H] broadcast to the batch.
     let mut g = disc.layers[last].0.as_tensor().broadcast_as((x.dim(0)?, disc.layers[last].0.dim(1)?))?;
     for (l, h) in hidden.iter().enumerate().rev() {
         g = (g * (1.0 - h.sqr()?)?)?;
-        g = g.matmul(disc.layers[l].0.as_tensor())?;
+        g = matmul(disc.kernels, &g, disc.layers[l].0.as_tensor())?;
     }
     Ok(g)
 }

@@ -3,6 +3,7 @@
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 
+use crate::learn::kernels::Kernels;
 use crate::learn::ops::{affine, BiasAdd, Linear, Map2, Map3};
 use crate::seed::Rng32;
 
@@ -10,11 +11,13 @@ use crate::seed::Rng32;
 #[derive(Debug)]
 pub struct Mlp {
     pub layers: Vec<(Var, Var)>,
+    /// The kernels every product of this net runs on (`compute.kernels`).
+    pub kernels: Kernels,
 }
 
 impl Mlp {
     /// Layer sizes, e.g. [22, 256, 256, 256, 5]. Weights and biases ~ U(±1/sqrt(fan_in)).
-    pub fn new(sizes: &[usize], rng: &mut Rng32, device: &Device) -> Result<Mlp> {
+    pub fn new(sizes: &[usize], kernels: Kernels, rng: &mut Rng32, device: &Device) -> Result<Mlp> {
         let mut layers = vec![];
         for w in sizes.windows(2) {
             let (fan_in, fan_out) = (w[0], w[1]);
@@ -24,13 +27,14 @@ impl Mlp {
             let bias = Tensor::from_vec(draw(fan_out, rng), fan_out, device)?;
             layers.push((Var::from_tensor(&weight)?, Var::from_tensor(&bias)?));
         }
-        Ok(Mlp { layers })
+        Ok(Mlp { layers, kernels })
     }
 
     /// An independent copy (the target network at start).
     pub fn duplicate(&self) -> Result<Mlp> {
         let copy = |v: &Var| Var::from_tensor(&v.as_tensor().copy()?);
-        Ok(Mlp { layers: self.layers.iter().map(|(w, b)| Ok((copy(w)?, copy(b)?))).collect::<Result<_>>()? })
+        let layers = self.layers.iter().map(|(w, b)| Ok((copy(w)?, copy(b)?))).collect::<Result<_>>()?;
+        Ok(Mlp { layers, kernels: self.kernels })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -57,7 +61,7 @@ impl Mlp {
         let last = self.layers.len() - 1;
         for (i, (w, b)) in self.layers.iter().enumerate() {
             h = h
-                .apply_op2(&param(w.as_tensor()), Linear)?
+                .apply_op2(&param(w.as_tensor()), Linear(self.kernels))?
                 .apply_op2(&param(b.as_tensor()), BiasAdd { relu: false })?;
             if i < last {
                 h = h.tanh()?;
@@ -71,7 +75,7 @@ impl Mlp {
         let last = self.layers.len() - 1;
         for (i, (w, b)) in self.layers.iter().enumerate() {
             h = h
-                .apply_op2(&param(w.as_tensor()), Linear)?
+                .apply_op2(&param(w.as_tensor()), Linear(self.kernels))?
                 .apply_op2(&param(b.as_tensor()), BiasAdd { relu: i < last })?;
         }
         Ok(h)
@@ -169,8 +173,8 @@ mod tests {
     #[test]
     fn init_bounds_shapes_and_seed() {
         let dev = Device::Cpu;
-        let a = Mlp::new(&[4, 8, 2], &mut Rng32::from_seed(1), &dev).unwrap();
-        let b = Mlp::new(&[4, 8, 2], &mut Rng32::from_seed(1), &dev).unwrap();
+        let a = Mlp::new(&[4, 8, 2], Kernels::Generic, &mut Rng32::from_seed(1), &dev).unwrap();
+        let b = Mlp::new(&[4, 8, 2], Kernels::Generic, &mut Rng32::from_seed(1), &dev).unwrap();
         assert_eq!(a.shapes(), vec![vec![8, 4], vec![8], vec![2, 8], vec![2]]);
         assert_eq!(a.to_vecs().unwrap(), b.to_vecs().unwrap());
         let w0 = &a.to_vecs().unwrap()[0];
@@ -181,8 +185,8 @@ mod tests {
     #[test]
     fn polyak_worked_numbers() {
         let dev = Device::Cpu;
-        let src = Mlp::new(&[1, 1], &mut Rng32::from_seed(1), &dev).unwrap();
-        let tgt = Mlp::new(&[1, 1], &mut Rng32::from_seed(2), &dev).unwrap();
+        let src = Mlp::new(&[1, 1], Kernels::Generic, &mut Rng32::from_seed(1), &dev).unwrap();
+        let tgt = Mlp::new(&[1, 1], Kernels::Generic, &mut Rng32::from_seed(2), &dev).unwrap();
         src.load_vecs(&[vec![1.0], vec![2.0]]).unwrap();
         tgt.load_vecs(&[vec![0.0], vec![4.0]]).unwrap();
         tgt.polyak_from(&src, 0.25).unwrap();
@@ -194,7 +198,7 @@ mod tests {
     #[test]
     fn fused_adam_and_polyak_equal_the_tensor_formulas() {
         let dev = Device::Cpu;
-        let net = Mlp::new(&[3, 4, 2], &mut Rng32::from_seed(4), &dev).unwrap();
+        let net = Mlp::new(&[3, 4, 2], Kernels::Generic, &mut Rng32::from_seed(4), &dev).unwrap();
         let target = net.duplicate().unwrap();
         let mut opt = Adam::new(net.vars(), 1e-3).unwrap();
         let mut params = net.to_vecs().unwrap();
@@ -230,7 +234,7 @@ mod tests {
     fn adam_first_step_moves_by_lr() {
         // With bias correction the first Adam step is lr * sign(g) (up to eps).
         let dev = Device::Cpu;
-        let net = Mlp::new(&[1, 1], &mut Rng32::from_seed(3), &dev).unwrap();
+        let net = Mlp::new(&[1, 1], Kernels::Generic, &mut Rng32::from_seed(3), &dev).unwrap();
         net.load_vecs(&[vec![1.0], vec![0.0]]).unwrap();
         let mut opt = Adam::new(net.vars(), 0.1).unwrap();
         let x = Tensor::new(&[[2.0f32]], &dev).unwrap();

@@ -5,6 +5,7 @@ pub mod ddpg;
 pub mod error;
 pub mod eval;
 pub mod idm;
+pub mod kernels;
 pub mod knn;
 pub mod labels;
 pub mod learner;

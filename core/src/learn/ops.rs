@@ -3,7 +3,7 @@
 //! replaces, so a run gives bit for bit the numbers it gave with the plain ops (a test holds
 //! the fused layer equal to matmul + broadcast_add + relu, forward and backward).
 
-use candle_core::backend::BackendStorage;
+use crate::learn::kernels::Kernels;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, InplaceOp2, InplaceOp3, Layout, Result, Shape, Tensor};
 
 /// candle's affine op on one f32 (`Tensor * f64` is `affine(mul, 0)`, `+ f64` is `affine(1, add)`).
@@ -71,11 +71,53 @@ impl<F: Fn(f32, f32, f32) -> f32> InplaceOp3 for Map3<F> {
     }
 }
 
+/// The strides (row, column) of a 2-D f32 CPU operand, and its values from its first element.
+fn matrix<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<(&'a [f32], (usize, usize))> {
+    let (CpuStorage::F32(v), [rs, cs]) = (s, l.stride()) else {
+        candle_core::bail!("{what}: needs a 2-D f32 CPU tensor, got {:?}", l.dims())
+    };
+    Ok((&v[l.start_offset()..], (*rs, *cs)))
+}
+
+fn product(kernels: Kernels, mnk: (usize, usize, usize), a: (&[f32], (usize, usize)), b: (&[f32], (usize, usize))) -> Result<CpuStorage> {
+    kernels.product(mnk, a.0, a.1, b.0, b.1).map(CpuStorage::F32).map_err(candle_core::Error::msg)
+}
+
+/// a·b for 2-D a [m, k] and b [k, n], on the run's kernels (`learn::kernels`): candle's
+/// `a.matmul(&b)`, the same call and strides and so the same numbers on the same kernels, and
+/// the same backward (grad·bᵀ, aᵀ·grad).
+pub struct MatMul(pub Kernels);
+
+/// `a·b` by `MatMul`.
+pub fn matmul(kernels: Kernels, a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    a.apply_op2(b, MatMul(kernels))
+}
+
+impl CustomOp2 for MatMul {
+    fn name(&self) -> &'static str {
+        "matmul"
+    }
+
+    fn cpu_fwd(&self, a: &CpuStorage, al: &Layout, b: &CpuStorage, bl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let ([m, k], [k2, n]) = (al.dims(), bl.dims()) else {
+            candle_core::bail!("matmul: needs 2-D operands, got {:?} and {:?}", al.dims(), bl.dims())
+        };
+        if k != k2 {
+            candle_core::bail!("matmul: [{m}, {k}] times [{k2}, {n}]");
+        }
+        let out = product(self.0, (*m, *n, *k), matrix(a, al, "matmul")?, matrix(b, bl, "matmul")?)?;
+        Ok((out, Shape::from((*m, *n))))
+    }
+
+    fn bwd(&self, a: &Tensor, b: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        Ok((Some(matmul(self.0, grad, &b.t()?)?), Some(matmul(self.0, &a.t()?, grad)?)))
+    }
+}
 /// x·Wᵀ for x of [rows, in] and W of [out, in] (PyTorch's layout), by the same GEMM call as
 /// candle's `x.matmul(&w.t())`. Backward gives dW = gradᵀ·x directly in W's layout (candle
 /// goes through xᵀ·grad and a strided transpose-add) and skips the gradient of an operand
-/// that does not track one: a frozen critic's weights, a batch of states.
-pub struct Linear;
+/// that does not track one: a frozen critic's weights, a batch of states. On the run's kernels.
+pub struct Linear(pub Kernels);
 
 impl CustomOp2 for Linear {
     fn name(&self) -> &'static str {
@@ -89,13 +131,15 @@ impl CustomOp2 for Linear {
         if fan_in != w_in {
             candle_core::bail!("linear: input of {fan_in} for weights of {w_in}");
         }
-        let out = x.matmul(w, (1, *rows, *fan_out, *fan_in), xl, &wl.transpose(0, 1)?)?;
+        // W read transposed at its own strides, as candle's matmul reads `w.t()`.
+        let (w, (w_rs, w_cs)) = matrix(w, wl, "linear")?;
+        let out = product(self.0, (*rows, *fan_out, *fan_in), matrix(x, xl, "linear")?, (w, (w_cs, w_rs)))?;
         Ok((out, Shape::from((*rows, *fan_out))))
     }
 
     fn bwd(&self, x: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let grad_x = x.track_op().then(|| grad.matmul(w)).transpose()?;
-        let grad_w = w.track_op().then(|| grad.t()?.matmul(x)).transpose()?;
+        let grad_x = x.track_op().then(|| matmul(self.0, grad, w)).transpose()?;
+        let grad_w = w.track_op().then(|| matmul(self.0, &grad.t()?, x)).transpose()?;
         Ok((grad_x, grad_w))
     }
 }
@@ -216,7 +260,7 @@ mod tests {
             let h = x.as_tensor().matmul(&w.as_tensor().t().unwrap()).unwrap();
             let fused = x
                 .as_tensor()
-                .apply_op2(w.as_tensor(), Linear)
+                .apply_op2(w.as_tensor(), Linear(crate::learn::kernels::Kernels::resolve(crate::learn::kernels::KernelChoice::Native).unwrap()))
                 .unwrap()
                 .apply_op2(b.as_tensor(), BiasAdd { relu })
                 .unwrap();

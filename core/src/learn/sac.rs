@@ -9,6 +9,7 @@ use crate::config::{Config, DemoReplay, Method};
 use crate::demos::LearnerDemos;
 use crate::env::{Task, GOAL_DIM};
 use crate::learn::ddpg::{BatchTensors, UpdateStats};
+use crate::learn::kernels::Kernels;
 use crate::learn::error::{finite, LearnError, Result};
 use crate::learn::losses::{amp_style_reward, awac_weights, squashed_log_prob, LOG_STD_MAX, LOG_STD_MIN};
 use crate::learn::mlp::{Adam, Mlp};
@@ -81,17 +82,18 @@ impl Sac {
             return Err(LearnError::Config("batch_size and hidden must be at least 1".into()));
         }
         let device = Device::Cpu;
+        let kernels = Kernels::resolve(cfg.compute.kernels).map_err(LearnError::Config)?;
         let (o, a, h) = (task.obs_dim(), task.act_dim(), cfg.ddpg.hidden);
         let lr = cfg.sac.lr;
         let mut init = stream(cfg.seed, Stream::Init);
-        let actor = Mlp::new(&[o + GOAL_DIM, h, h, h, 2 * a], &mut init, &device)?;
-        let critic1 = Mlp::new(&[o + GOAL_DIM + a, h, h, h, 1], &mut init, &device)?;
-        let critic2 = Mlp::new(&[o + GOAL_DIM + a, h, h, h, 1], &mut init, &device)?;
+        let actor = Mlp::new(&[o + GOAL_DIM, h, h, h, 2 * a], kernels, &mut init, &device)?;
+        let critic1 = Mlp::new(&[o + GOAL_DIM + a, h, h, h, 1], kernels, &mut init, &device)?;
+        let critic2 = Mlp::new(&[o + GOAL_DIM + a, h, h, h, 1], kernels, &mut init, &device)?;
         let log_alpha = Var::from_tensor(&Tensor::new(&[cfg.sac.init_temperature.ln() as f32], &device)?)?;
         let method = match cfg.method {
             Method::Awac => SacMethod::Awac { demos: demo_buffer },
             Method::Amp => {
-                let disc = Mlp::new(&[o + GOAL_DIM, h, h, 1], &mut init, &device)?;
+                let disc = Mlp::new(&[o + GOAL_DIM, h, h, 1], kernels, &mut init, &device)?;
                 let disc_opt = Adam::new(disc.vars(), cfg.sac.disc_lr)?;
                 SacMethod::Amp { demos: demo_buffer, disc, disc_opt }
             }

@@ -7,6 +7,7 @@ use crate::config::{Config, DemoReplay};
 use crate::demos::{DemoSet, LearnerDemos, StateDemos};
 use crate::env::{Env, MAX_STEPS};
 use crate::learn::ddpg::UpdateStats;
+use crate::learn::kernels::Kernels;
 use crate::learn::error::{LearnError, Result};
 use crate::learn::idm::{IdmStats, InverseDynamics};
 use crate::learn::learner::Learner;
@@ -73,7 +74,12 @@ impl Trainer {
             env_steps: 0,
             episodes: 0,
             idm: match cfg.replay.demos {
-                DemoReplay::Inferred => Some(InverseDynamics::new(cfg.task, &cfg.idm, cfg.seed)?),
+                DemoReplay::Inferred => Some(InverseDynamics::new(
+                    cfg.task,
+                    &cfg.idm,
+                    cfg.seed,
+                    Kernels::resolve(cfg.compute.kernels).map_err(LearnError::Config)?,
+                )?),
                 _ => None,
             },
             env: Env::new(cfg.task),
