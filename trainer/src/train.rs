@@ -93,7 +93,12 @@ fn kernels(cfg: &Config) -> anyhow::Result<Kernels> {
 /// moved between an AVX-512 and an AVX2 machine) continues on the new ones and says so in
 /// run.json, `kernels_after_resume`: from that step its numbers are not the ones a run on
 /// one machine gives. Runs from before `compute.kernels` name none and ran on AVX2+FMA.
-fn note_resumed_kernels(dir: &Path, run: serde_json::Value, cfg: &Config, step: u64) -> anyhow::Result<serde_json::Value> {
+fn note_resumed_kernels(
+    dir: &Path,
+    run: serde_json::Value,
+    cfg: &Config,
+    step: u64,
+) -> anyhow::Result<serde_json::Value> {
     let now = kernels(cfg)?.name();
     let latest = run["kernels_after_resume"]
         .as_array()

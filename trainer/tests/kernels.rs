@@ -32,7 +32,8 @@ const PORTABLE: &[&str] = &["--set", "compute.kernels=\"portable\""];
 fn portable_kernels_give_the_committed_run_and_native_ones_are_the_cpus_own() {
     let portable = fresh_dir("kernels-portable");
     train(&portable, "600", PORTABLE);
-    let (metrics, policy) = (metrics_without_clock(&portable), std::fs::read(portable.join("policy.safetensors")).unwrap());
+    let (metrics, policy) =
+        (metrics_without_clock(&portable), std::fs::read(portable.join("policy.safetensors")).unwrap());
     if std::env::var_os("ACSSIL_UPDATE_FIXTURES").is_some() {
         std::fs::write(Path::new(FIXTURE).join("metrics.csv"), metrics.join("\n") + "\n").unwrap();
         std::fs::write(Path::new(FIXTURE).join("policy.safetensors"), &policy).unwrap();
@@ -40,7 +41,10 @@ fn portable_kernels_give_the_committed_run_and_native_ones_are_the_cpus_own() {
     let committed = std::fs::read_to_string(Path::new(FIXTURE).join("metrics.csv")).unwrap();
     assert!(metrics.len() > 6 && metrics.iter().any(|l| l.contains(",eval,")));
     assert_eq!(metrics, committed.lines().collect::<Vec<_>>(), "the portable run's metrics moved");
-    assert!(policy == std::fs::read(Path::new(FIXTURE).join("policy.safetensors")).unwrap(), "the portable policy moved");
+    assert!(
+        policy == std::fs::read(Path::new(FIXTURE).join("policy.safetensors")).unwrap(),
+        "the portable policy moved"
+    );
     assert_eq!(run_json(&portable)["kernels"], "avx2-fma");
 
     let native = fresh_dir("kernels-native");

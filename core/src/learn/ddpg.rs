@@ -9,8 +9,8 @@ use candle_core::{Device, Tensor, Var};
 use crate::config::{ActionDistance, Config, DemoReplay, Guidance, Method, PenaltyPlacement, SsilMemory};
 use crate::demos::LearnerDemos;
 use crate::env::{Task, GOAL_DIM};
-use crate::learn::kernels::Kernels;
 use crate::learn::error::{finite, LearnError, Result};
+use crate::learn::kernels::Kernels;
 use crate::learn::knn::Matcher;
 use crate::learn::labels::{SsilLabels, TransitionDistances};
 use crate::learn::losses::{

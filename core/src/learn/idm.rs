@@ -23,8 +23,8 @@ use crate::config::IdmConfig;
 use crate::demos::DemoSet;
 use crate::env::gripper::{jaw_closes, JAW_OPEN};
 use crate::env::{Task, MAX_STEPS};
-use crate::learn::kernels::Kernels;
 use crate::learn::error::{finite, LearnError, Result};
+use crate::learn::kernels::Kernels;
 use crate::learn::mlp::{add_named, Adam, Mlp};
 use crate::learn::norm::{normalize_into, Normalizer};
 use crate::learn::replay::{Episode, Replay};
@@ -589,7 +589,8 @@ mod tests {
         let o = 19;
         let (test_obs, test_next) = (&test.obs[..T * o], &test.obs[o..]);
         let learnt_error = |mask_clamped: bool| {
-            let mut idm = InverseDynamics::new(task, &IdmConfig { mask_clamped, ..small() }, 3, Kernels::Generic).unwrap();
+            let mut idm =
+                InverseDynamics::new(task, &IdmConfig { mask_clamped, ..small() }, 3, Kernels::Generic).unwrap();
             let mut replay = Replay::new(task, 200 * T);
             let mut rng = Rng32::from_seed(5);
             for ep in &episodes {

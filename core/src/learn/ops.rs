@@ -79,7 +79,12 @@ fn matrix<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<(&'a [f32], (
     Ok((&v[l.start_offset()..], (*rs, *cs)))
 }
 
-fn product(kernels: Kernels, mnk: (usize, usize, usize), a: (&[f32], (usize, usize)), b: (&[f32], (usize, usize))) -> Result<CpuStorage> {
+fn product(
+    kernels: Kernels,
+    mnk: (usize, usize, usize),
+    a: (&[f32], (usize, usize)),
+    b: (&[f32], (usize, usize)),
+) -> Result<CpuStorage> {
     kernels.product(mnk, a.0, a.1, b.0, b.1).map(CpuStorage::F32).map_err(candle_core::Error::msg)
 }
 
@@ -260,7 +265,12 @@ mod tests {
             let h = x.as_tensor().matmul(&w.as_tensor().t().unwrap()).unwrap();
             let fused = x
                 .as_tensor()
-                .apply_op2(w.as_tensor(), Linear(crate::learn::kernels::Kernels::resolve(crate::learn::kernels::KernelChoice::Native).unwrap()))
+                .apply_op2(
+                    w.as_tensor(),
+                    Linear(
+                        crate::learn::kernels::Kernels::resolve(crate::learn::kernels::KernelChoice::Native).unwrap(),
+                    ),
+                )
                 .unwrap()
                 .apply_op2(b.as_tensor(), BiasAdd { relu })
                 .unwrap();
