@@ -26,6 +26,33 @@ fn f32_values_mut<'a>(s: &'a mut CpuStorage, l: &Layout, what: &str) -> Result<&
     }
 }
 
+/// Runs `f` compiled for the widest vectors this CPU has (AVX-512, else AVX2) where the build
+/// targets x86_64's baseline SSE2 only. For the element-wise loops below: each element's
+/// arithmetic is the same IEEE operations at any vector width (Rust never fuses a multiply
+/// and an add, nor reorders a sum), so the numbers are bit for bit the scalar loop's.
+#[inline(always)]
+fn vectorized<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        unsafe fn avx512<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        // SAFETY: each is called only where the CPU has its instructions.
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return unsafe { avx512(f) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return unsafe { avx2(f) };
+        }
+    }
+    f()
+}
+
 /// dst[i] = f(dst[i], a[i]), in place.
 pub struct Map2<F>(pub &'static str, pub F);
 
@@ -39,7 +66,7 @@ impl<F: Fn(f32, f32) -> f32> InplaceOp2 for Map2<F> {
         if dst.len() != a.len() {
             candle_core::bail!("{}: {} vs {} elements", self.0, dst.len(), a.len());
         }
-        dst.iter_mut().zip(a).for_each(|(d, &a)| *d = (self.1)(*d, a));
+        vectorized(|| dst.iter_mut().zip(a).for_each(|(d, &a)| *d = (self.1)(*d, a)));
         Ok(())
     }
 }
@@ -66,7 +93,7 @@ impl<F: Fn(f32, f32, f32) -> f32> InplaceOp3 for Map3<F> {
         if dst.len() != a.len() || dst.len() != b.len() {
             candle_core::bail!("{}: {} vs {} vs {} elements", self.0, dst.len(), a.len(), b.len());
         }
-        dst.iter_mut().zip(a.iter().zip(b)).for_each(|(d, (&a, &b))| *d = (self.1)(*d, a, b));
+        vectorized(|| dst.iter_mut().zip(a.iter().zip(b)).for_each(|(d, (&a, &b))| *d = (self.1)(*d, a, b)));
         Ok(())
     }
 }
@@ -165,10 +192,12 @@ impl CustomOp2 for BiasAdd {
         let (h, b) = (f32_values(h, hl, "bias-add")?, f32_values(b, bl, "bias-add")?);
         let cols = bias_cols(hl, b.len())?;
         let mut out = Vec::with_capacity(h.len());
-        for row in h.chunks_exact(cols) {
-            // relu as candle's: v.max(0)
-            out.extend(row.iter().zip(b).map(|(&h, &b)| if self.relu { (h + b).max(0f32) } else { h + b }));
-        }
+        vectorized(|| {
+            for row in h.chunks_exact(cols) {
+                // relu as candle's: v.max(0)
+                out.extend(row.iter().zip(b).map(|(&h, &b)| if self.relu { (h + b).max(0f32) } else { h + b }));
+            }
+        });
         Ok((CpuStorage::F32(out), hl.shape().clone()))
     }
 
@@ -213,9 +242,11 @@ impl CustomOp3 for ReluMask {
             candle_core::bail!("relu-mask: gradient of {} for {} values", g.len(), h.len());
         }
         let mut out = Vec::with_capacity(h.len());
-        for (row, grad) in h.chunks_exact(cols).zip(g.chunks_exact(cols)) {
-            out.extend(row.iter().zip(b).zip(grad).map(|((&h, &b), &g)| g * if h + b >= 0.0 { 1.0 } else { 0.0 }));
-        }
+        vectorized(|| {
+            for (row, grad) in h.chunks_exact(cols).zip(g.chunks_exact(cols)) {
+                out.extend(row.iter().zip(b).zip(grad).map(|((&h, &b), &g)| g * if h + b >= 0.0 { 1.0 } else { 0.0 }));
+            }
+        });
         Ok((CpuStorage::F32(out), hl.shape().clone()))
     }
 }
@@ -233,9 +264,12 @@ impl CustomOp1 for RowSum {
         let g = f32_values(g, gl, "row-sum")?;
         let [_, cols] = gl.dims() else { candle_core::bail!("row-sum: needs [rows, cols], got {:?}", gl.dims()) };
         let mut sum = vec![0f32; *cols];
-        for row in g.chunks_exact(*cols) {
-            sum.iter_mut().zip(row).for_each(|(s, &v)| *s += v);
-        }
+        // Across columns only: each column still adds its rows in order.
+        vectorized(|| {
+            for row in g.chunks_exact(*cols) {
+                sum.iter_mut().zip(row).for_each(|(s, &v)| *s += v);
+            }
+        });
         Ok((CpuStorage::F32(sum), Shape::from(*cols)))
     }
 }
