@@ -27,6 +27,10 @@ pub struct ReportArgs {
     /// reading (the evaluation at the last step); more reads a run's end less by one late swing.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     last_evals: u64,
+    /// The DEX code's runs on SurRoL (`<task>/<agent>-surrol/s<seed>/eval.csv`), whose
+    /// claims the checklist's SurRoL column tests; a missing folder leaves it "not run".
+    #[arg(long, default_value = "results/reference")]
+    reference: PathBuf,
 }
 
 /// The columns of the paper's Table I, and its values (mean, std over 10 seeds) per task in
@@ -154,7 +158,8 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
     let cells = group(runs, last_evals)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let figures = write_figures(&cells, &args.out)?;
-    let md = report_markdown(&args.roots, last_evals, &cells, &skipped, &figures);
+    let surrol = SurrolRuns::read(&args.reference, last_evals)?;
+    let md = report_markdown(&args.roots, last_evals, &cells, &skipped, &figures, &surrol);
     crate::write_atomically(&args.out.join("report.md"), md.as_bytes())?;
     eprintln!(
         "acssil report: {} runs in {} cells -> {} ({} figures)",
@@ -509,26 +514,190 @@ fn sign_verdict(interval: Option<(f64, f64)>, above: &str, below: &str, neither:
     }
 }
 
+/// "Base AC x → AC-SSIL y; difference d [lo, hi]" and its verdict, from the two sides' finals.
+fn lift_claim(
+    task: Task,
+    base: &[f64],
+    ours: &[f64],
+    summary: &dyn Fn(&[f64], &str) -> String,
+    stream: &str,
+) -> (String, String) {
+    let diff = difference_interval(ours, base, &format!("{stream} {task}"));
+    let mut text = format!("Base AC {} → AC-SSIL {}", summary(base, "base-ac"), summary(ours, "ac-ssil"));
+    if !ours.is_empty() && !base.is_empty() {
+        let _ = write!(text, "; difference {}", fmt_difference(ours, base, diff));
+    }
+    let verdict = sign_verdict(
+        diff,
+        "holds: the lift's interval is above 0",
+        "contradicted: AC-SSIL is below Base AC",
+        "not shown: the lift's interval holds 0",
+        TOO_FEW,
+    );
+    (text, verdict)
+}
+
+/// "P(AC-SSIL > m) = p [lo, hi] over n tasks" and its verdict, from per-task pairs of finals
+/// (AC-SSIL's, m's); None where no task has both.
+fn improvement_claim(pairs: &[(Vec<f64>, Vec<f64>)], m: Method) -> Option<(String, String)> {
+    if pairs.is_empty() {
+        return None;
+    }
+    let (p, interval) = improvement_over(pairs, m);
+    let runs: usize = pairs.iter().map(|(_, y)| y.len()).sum();
+    let mut text = format!("P(AC-SSIL > {m}) = {p:.2}");
+    if let Some((lo, hi)) = interval {
+        let _ = write!(text, " [{lo:.2}, {hi:.2}]");
+    }
+    let tasks = task_count(pairs.len());
+    let _ = write!(text, " over {tasks} ({runs} runs of {m})");
+    let verdict = match interval {
+        Some((lo, _)) if lo > 0.5 => "holds: above".to_string(),
+        Some((_, hi)) if hi >= 0.5 => "holds: on par (the interval holds 0.5)".to_string(),
+        Some(_) => format!("contradicted: AC-SSIL is below {m}"),
+        None => "not resolved: one run a side per task, no interval".to_string(),
+    };
+    Some((text, verdict))
+}
+
+/// The DEX code's agents on SurRoL whose folders (`<agent>-surrol`) the SurRoL column reads,
+/// and the methods they are: `acssil_demos` is AC-SSIL in our reading (`ssil.memory =
+/// "demos"`, the default); the batch reading (`ac-ssil-batch-surrol`) and shorter runs
+/// (`dex-surrol-60k`) are other settings and stay out.
+const SURROL_AGENTS: [(&str, Method); 3] =
+    [("ddpg-surrol", Method::BaseAc), ("dex-surrol", Method::Dex), ("ac-ssil-demos-surrol", Method::AcSsil)];
+
+/// The DEX code's default run length (`n_train_steps=150001`): its last evaluation.
+const SURROL_STEPS: f64 = 150_000.0;
+
+/// The DEX code's runs on SurRoL, as committed under `results/reference` (eval.csv: one row
+/// per evaluation, `episode_sr` its success over the evaluation episodes).
+struct SurrolRuns {
+    root: PathBuf,
+    /// (task, method, finished runs' successes).
+    finals: Vec<(Task, Method, Vec<f64>)>,
+    /// Runs that stop before `SURROL_STEPS`: listed, not counted.
+    unfinished: Vec<String>,
+}
+
+impl SurrolRuns {
+    fn read(root: &Path, last_evals: usize) -> anyhow::Result<SurrolRuns> {
+        let mut runs = SurrolRuns { root: root.to_path_buf(), finals: vec![], unfinished: vec![] };
+        for task in Task::ALL {
+            for (agent, method) in SURROL_AGENTS {
+                let dir = root.join(task.name()).join(agent);
+                let mut seeds: Vec<PathBuf> = match std::fs::read_dir(&dir) {
+                    Ok(entries) => entries
+                        .filter_map(|e| e.ok().map(|e| e.path().join("eval.csv")))
+                        .filter(|p| p.is_file())
+                        .collect(),
+                    Err(_) => continue,
+                };
+                seeds.sort();
+                let mut finals = vec![];
+                for eval in seeds {
+                    let curve = surrol_curve(&eval)?;
+                    if curve.last().is_some_and(|&(step, _)| step >= SURROL_STEPS) {
+                        let tail = &curve[curve.len().saturating_sub(last_evals)..];
+                        finals.push(tail.iter().map(|&(_, s)| s).sum::<f64>() / tail.len() as f64);
+                    } else {
+                        runs.unfinished.push(eval.parent().unwrap_or(&eval).display().to_string());
+                    }
+                }
+                if !finals.is_empty() {
+                    runs.finals.push((task, method, finals));
+                }
+            }
+        }
+        Ok(runs)
+    }
+
+    fn of(&self, task: Task, method: Method) -> Vec<f64> {
+        self.finals.iter().find(|(t, m, _)| (*t, *m) == (task, method)).map(|(_, _, v)| v.clone()).unwrap_or_default()
+    }
+
+    /// Which runs there are, for the report's text.
+    fn describe(&self) -> String {
+        if self.finals.is_empty() {
+            return format!("none under `{}`", self.root.display());
+        }
+        let cells: Vec<String> = self.finals.iter().map(|(t, m, v)| format!("{t} {m} {}", v.len())).collect::<Vec<_>>();
+        let mut text = format!("under `{}`, runs per task and method: {}", self.root.display(), cells.join(", "));
+        if !self.unfinished.is_empty() {
+            let _ = write!(text, "; {} unfinished, not counted", self.unfinished.len());
+        }
+        text
+    }
+
+    /// The SurRoL column of `claims`, row for row: the lifts, then P(AC-SSIL > m) for each
+    /// action-based method (DEX alone has SurRoL runs); None where the claim is not tested here.
+    fn claims(&self) -> Vec<Option<(String, String)>> {
+        let summary = |v: &[f64], name: &str| {
+            if v.is_empty() {
+                "not run".to_string()
+            } else {
+                fmt_summary(v, mean_interval(v, &format!("surrol {name}")))
+            }
+        };
+        let mut rows = vec![];
+        for (task, _) in LIFTS {
+            let (base, ours) = (self.of(task, Method::BaseAc), self.of(task, Method::AcSsil));
+            let named = |v: &[f64], side: &str| summary(v, &format!("{task} {side}"));
+            rows.push(Some(lift_claim(task, &base, &ours, &named, "surrol lift")));
+        }
+        for m in ACTION_BASED {
+            let pairs: Vec<(Vec<f64>, Vec<f64>)> = Task::ALL
+                .iter()
+                .map(|&t| (self.of(t, Method::AcSsil), self.of(t, m)))
+                .filter(|(x, y)| !x.is_empty() && !y.is_empty())
+                .collect();
+            let tested = SURROL_AGENTS.iter().any(|(_, a)| *a == m);
+            rows.push(
+                tested.then(|| improvement_claim(&pairs, m).unwrap_or_else(|| ("not run".into(), TOO_FEW.into()))),
+            );
+        }
+        rows
+    }
+}
+
+/// (step, success) of each row of a DEX-code eval.csv.
+fn surrol_curve(path: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let column = |name: &str| {
+        header.iter().position(|h| *h == name).with_context(|| format!("{} has no {name} column", path.display()))
+    };
+    let (step, success) = (column("step")?, column("episode_sr")?);
+    lines
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            let num = |i: usize| -> anyhow::Result<f64> {
+                let x: f64 =
+                    v.get(i).unwrap_or(&"").parse().with_context(|| format!("{}: bad row {l:?}", path.display()))?;
+                anyhow::ensure!(x.is_finite(), "{}: non-finite value in {l:?}", path.display());
+                Ok(x)
+            };
+            Ok((num(step)?, num(success)?))
+        })
+        .collect()
+}
+
+/// The tasks of the headline lift, with the paper's Base AC → AC-SSIL.
+const LIFTS: [(Task, &str); 2] = [(Task::PegTransfer, "0.81 → 0.94"), (Task::NeedleRegrasp, "0.02 → 0.83")];
+
 /// The paper's claims, each with ours and a verdict from the intervals (rows of a table).
 fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
     let finals = |t: Task, m: Method| table_cell(cells, t, m).map(Cell::finals).unwrap_or_default();
     // The same text and interval as the cell's Table I entry.
     let summary = |t: Task, m: Method| table_cell(cells, t, m).map_or_else(|| "not run".to_string(), cell_summary);
     let mut rows = Vec::new();
-    for (task, paper) in [(Task::PegTransfer, "0.81 → 0.94"), (Task::NeedleRegrasp, "0.02 → 0.83")] {
+    for (task, paper) in LIFTS {
         let (ours, base) = (finals(task, Method::AcSsil), finals(task, Method::BaseAc));
-        let diff = difference_interval(&ours, &base, &format!("claim lift {task}"));
-        let mut text = format!("Base AC {} → AC-SSIL {}", summary(task, Method::BaseAc), summary(task, Method::AcSsil));
-        if !ours.is_empty() && !base.is_empty() {
-            let _ = write!(text, "; difference {}", fmt_difference(&ours, &base, diff));
-        }
-        let verdict = sign_verdict(
-            diff,
-            "holds: the lift's interval is above 0",
-            "contradicted: AC-SSIL is below Base AC",
-            "not shown: the lift's interval holds 0",
-            TOO_FEW,
-        );
+        let cell_text =
+            |_: &[f64], side: &str| summary(task, if side == "base-ac" { Method::BaseAc } else { Method::AcSsil });
+        let (text, verdict) = lift_claim(task, &base, &ours, &cell_text, "claim lift");
         rows.push([format!("AC-SSIL lifts {task} over Base AC"), paper.to_string(), text, verdict]);
     }
     let ours_by_task: Vec<(Task, Vec<f64>)> = Task::ALL.iter().map(|&t| (t, finals(t, Method::AcSsil))).collect();
@@ -546,24 +715,7 @@ fn claims(cells: &[Cell]) -> Vec<[String; 4]> {
             })
             .collect::<Vec<_>>()
             .join(", ");
-        if pairs.is_empty() {
-            rows.push([format!("AC-SSIL on par with or above {m}"), paper, "not run".into(), TOO_FEW.into()]);
-            continue;
-        }
-        let (p, interval) = improvement_over(&pairs, m);
-        let runs: usize = pairs.iter().map(|(_, y)| y.len()).sum();
-        let mut text = format!("P(AC-SSIL > {m}) = {p:.2}");
-        if let Some((lo, hi)) = interval {
-            let _ = write!(text, " [{lo:.2}, {hi:.2}]");
-        }
-        let tasks = task_count(pairs.len());
-        let _ = write!(text, " over {tasks} ({runs} runs of {m})");
-        let verdict = match interval {
-            Some((lo, _)) if lo > 0.5 => "holds: above".to_string(),
-            Some((_, hi)) if hi >= 0.5 => "holds: on par (the interval holds 0.5)".to_string(),
-            Some(_) => format!("contradicted: AC-SSIL is below {m}"),
-            None => "not resolved: one run a side per task, no interval".to_string(),
-        };
+        let (text, verdict) = improvement_claim(&pairs, m).unwrap_or_else(|| ("not run".into(), TOO_FEW.into()));
         rows.push([format!("AC-SSIL on par with or above {m}"), paper, text, verdict]);
     }
     let ks = sensitivity_cells(cells, "ssil.k_neighbours", &k_of);
@@ -675,6 +827,7 @@ fn report_markdown(
     cells: &[Cell],
     skipped: &[String],
     figures: &[(String, String)],
+    surrol: &SurrolRuns,
 ) -> String {
     let mut md = String::new();
     let mut report_args = roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(" ");
@@ -792,10 +945,19 @@ fn report_markdown(
          intervals: a difference of means whose interval excludes 0, or the probability of improvement whose \
          interval excludes 0.5.\n"
     );
-    let _ = writeln!(md, "| claim | paper | ours | verdict |");
-    let _ = writeln!(md, "|---|---|---|---|");
-    for [claim, paper, ours, verdict] in claims(cells) {
-        let _ = writeln!(md, "| {claim} | {paper} | {ours} | {verdict} |");
+    let _ = writeln!(
+        md,
+        "The SurRoL columns test the same claims, by the same tests, on the DEX code's runs on SurRoL itself \
+         ({}): Base AC is its `ddpg`, DEX its `dex`, AC-SSIL our reading written into it (`acssil_demos`); 150K-step \
+         runs only, success {success_text}.\n",
+        surrol.describe()
+    );
+    let _ = writeln!(md, "| claim | paper | ours | verdict | on SurRoL (the DEX code) | verdict on SurRoL |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    let on_surrol = surrol.claims();
+    for ([claim, paper, ours, verdict], i) in claims(cells).into_iter().zip(0..) {
+        let (s_ours, s_verdict) = on_surrol.get(i).cloned().flatten().unwrap_or_else(|| ("—".into(), "—".into()));
+        let _ = writeln!(md, "| {claim} | {paper} | {ours} | {verdict} | {s_ours} | {s_verdict} |");
     }
     let state_only = state_only_rows(cells);
     if !state_only.is_empty() {

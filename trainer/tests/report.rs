@@ -299,3 +299,68 @@ fn last_evals_averages_each_runs_last_evaluations_and_says_so() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--last-evals"), "{}", String::from_utf8_lossy(&o.stderr));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// A DEX-code run on SurRoL as committed under results/reference: eval.csv with an
+/// evaluation every 15K steps, the last (at `last_step`) scoring `last`.
+fn surrol_run(root: &Path, task: &str, agent: &str, seed: u64, last: f64, last_step: u64) {
+    let dir = root.join(task).join(agent).join(format!("s{seed}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut csv = "episode,episode_length,episode_reward,episode_sr,frame,step\n".to_string();
+    for step in (15_000..last_step).step_by(15_000) {
+        csv.push_str(&format!("{}.0,50.0,-50.0,0.0,{step},{step}.0\n", step / 50));
+    }
+    csv.push_str(&format!("{}.0,50.0,-20.0,{last},{last_step},{last_step}.0\n", last_step / 50));
+    std::fs::write(dir.join("eval.csv"), csv).unwrap();
+}
+
+/// The checklist's SurRoL column: the lift and P(AC-SSIL > DEX) from the DEX code's runs,
+/// worked by hand; unfinished and shorter-run folders are not counted.
+#[test]
+fn the_surrol_column_tests_the_claims_on_the_dex_codes_runs() {
+    let root = created_dir("runs-surrol");
+    let (runs, reference) = (root.join("runs"), root.join("reference"));
+    run(&runs, "peg-transfer/ac-ssil", "peg-transfer", "ac-ssil", 1, "", 0.8, true);
+    for (seed, last) in [(1, 0.5), (2, 0.7)] {
+        surrol_run(&reference, "peg-transfer", "ddpg-surrol", seed, last, 150_000);
+    }
+    for (seed, last) in [(1, 0.9), (2, 1.0)] {
+        surrol_run(&reference, "peg-transfer", "ac-ssil-demos-surrol", seed, last, 150_000);
+    }
+    surrol_run(&reference, "peg-transfer", "dex-surrol", 1, 0.95, 150_000);
+    // Cut off at 60K: listed, not counted; a 60K-step folder is another setting.
+    surrol_run(&reference, "peg-transfer", "dex-surrol", 2, 0.0, 60_000);
+    surrol_run(&reference, "peg-transfer", "dex-surrol-60k", 1, 0.0, 60_000);
+    let out = root.join("out");
+    let o = report_with(&[&runs], &out, &["--reference", reference.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("peg-transfer base-ac 2, peg-transfer dex 1, peg-transfer ac-ssil 2; 1 unfinished, not counted"),
+        "{md}"
+    );
+    let row = |claim: &str| md.lines().find(|l| l.starts_with(&format!("| {claim} |"))).unwrap().to_string();
+    // Base AC 0.6, AC-SSIL 0.95: +0.35, and every resample's AC-SSIL (0.9 or 1.0) beats every
+    // Base AC (0.5 or 0.7), so the interval is above 0.
+    let lift = row("AC-SSIL lifts peg-transfer over Base AC");
+    assert!(lift.contains("| Base AC 0.60 ± 0.10 ["), "{lift}");
+    assert!(lift.contains("] (2) → AC-SSIL 0.95 ± 0.05 ["), "{lift}");
+    assert!(lift.ends_with("difference +0.35 [+0.20, +0.50] | holds: the lift's interval is above 0 |"), "{lift}");
+    // 0.9 loses to DEX's 0.95 and 1.0 beats it: P = 0.5, on par.
+    let dex = row("AC-SSIL on par with or above dex");
+    assert!(dex.contains("| P(AC-SSIL > dex) = 0.50 ["), "{dex}");
+    assert!(dex.ends_with("over 1 task (1 runs of dex) | holds: on par (the interval holds 0.5) |"), "{dex}");
+    // No SurRoL runs of NeedleRegrasp; nothing of the DEX code for the methods it has no agent run of.
+    assert!(row("AC-SSIL lifts needle-regrasp over Base AC")
+        .ends_with("| Base AC not run → AC-SSIL not run | not resolved: needs 2 or more finished runs on each side |"));
+    assert!(row("AC-SSIL on par with or above col").ends_with("| — | — |"));
+
+    // A broken eval.csv is refused with its path, not read as zeros.
+    std::fs::write(reference.join("peg-transfer/dex-surrol/s1/eval.csv"), "episode,step\n1,2\n").unwrap();
+    let o = report_with(&[&runs], &root.join("out2"), &["--reference", reference.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("has no episode_sr column"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
