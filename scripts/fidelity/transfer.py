@@ -142,9 +142,10 @@ def markdown(rows, ranks):
         # A policy named *surrol* was trained on SurRoL; the others (ours) on our scenes.
         home = "SurRoL" if "surrol" in r["kind"] else "ours"
         there, here = (r["ours_same_starts"], r["surrol"]) if home == "SurRoL" else (r["surrol"], r["ours_same_starts"])
-        kept = there / here if here > 0 else float("nan")
+        # A policy that fails at home keeps no share of anything.
+        kept = f"{there / here:.2f}x" if here > 0 else "—"
         out.append(f"| {r['task']} | {r['kind'][len('policy-'):]} | {home} | {r['episodes']} | {r['surrol']:.2f} | "
-                   f"{r['ours_same_starts']:.2f} | {r['ours_own_draws']:.2f} | {kept:.2f}x | {r['episode_agreement']:.2f} |")
+                   f"{r['ours_same_starts']:.2f} | {r['ours_own_draws']:.2f} | {kept} | {r['episode_agreement']:.2f} |")
     for k in ranks:
         out.append("")
         out.append(f"{k['task']} {k['run']}, checkpoints at {', '.join(str(s // 1000) + 'K' for s in k['steps'])}: "
