@@ -145,6 +145,7 @@ impl CustomOp2 for MatMul {
         Ok((Some(matmul(self.0, grad, &b.t()?)?), Some(matmul(self.0, &a.t()?, grad)?)))
     }
 }
+
 /// x·Wᵀ for x of [rows, in] and W of [out, in] (PyTorch's layout), by the same GEMM call as
 /// candle's `x.matmul(&w.t())`. Backward gives dW = gradᵀ·x directly in W's layout (candle
 /// goes through xᵀ·grad and a strided transpose-add) and skips the gradient of an operand
