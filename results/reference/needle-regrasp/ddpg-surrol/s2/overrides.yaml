@@ -1,0 +1,7 @@
+- task=NeedleRegrasp-v0
+- agent=ddpg
+- device=cpu
+- use_wb=False
+- n_train_steps=150001
+- seed=2
+- n_save=9
