@@ -1,8 +1,9 @@
 """The measured departure table: fidelity.md's ranked departures, each with the recorded
 sequence that shows it and the numbers of both simulators there, read from a report of
-`acssil fidelity --json` (default: the committed baseline).
+`acssil fidelity --json` (default: the committed baseline). Given two reports (two scene
+versions, say), every cell reads "first → second".
 
-    python3 analysis/fidelity-departures.py [results/reference/fidelity/baseline-v4.json]
+    python3 analysis/fidelity-departures.py [results/reference/fidelity/baseline-v4.json [baseline-v5.json]]
 """
 
 import json
@@ -48,30 +49,36 @@ DEPARTURES = [
 ]
 
 
-def main(path):
-    report = json.load(open(path))
-    kinds = {(k["task"], k["kind"]): k for k in report["kinds"]}
-    print(f"Scene version {report['scene_version']}; from {path}\n")
+def main(paths):
+    reports = [json.load(open(p)) for p in paths]
+    kinds = [{(k["task"], k["kind"]): k for k in r["kinds"]} for r in reports]
+    versions = " → ".join(str(r["scene_version"]) for r in reports)
+    print(f"Scene version {versions}; from {', '.join(paths)}\n")
+
+    def cells(seq, text):
+        out = []
+        for t in TASKS:
+            got = [text(k[(t, seq)]) if (t, seq) in k else "—" for k in kinds]
+            out.append(" → ".join(got) if got[0] != "—" else "—")
+        return out
+
     print("| departure | sequence | read | " + " | ".join(SHORT[t] for t in TASKS) + " |")
     print("|---|---|---|" + "---|" * len(TASKS))
     for name, seqs, what, cell in DEPARTURES:
         for seq in seqs:
-            cells = [cell(kinds[(t, seq)]) if (t, seq) in kinds else "—" for t in TASKS]
-            if all(c == "—" for c in cells):
+            row = cells(seq, cell)
+            if all(c == "—" for c in row):
                 continue
-            print(f"| {name} | {seq} | {what} | " + " | ".join(cells) + " |")
+            print(f"| {name} | {seq} | {what} | " + " | ".join(row) + " |")
     print("\nOutcome agreement (same final success in both) and success SurRoL / ours, per kind:\n")
     # One run's checkpoints are in transfer.json's rank agreement, not here.
-    order = sorted({k for _, k in kinds if "-step" not in k}, key=lambda s: (not s.startswith("oracle"), s))
+    order = sorted({k for _, k in kinds[0] if "-step" not in k}, key=lambda s: (not s.startswith("oracle"), s))
     print("| kind | " + " | ".join(SHORT[t] for t in TASKS) + " |")
     print("|---|" + "---|" * len(TASKS))
     for seq in order:
-        cells = []
-        for t in TASKS:
-            k = kinds.get((t, seq))
-            cells.append("—" if k is None else f"{k['outcome_agree']:.2f} ({k['surrol_success']:.2f} / {k['ours_success']:.2f})")
-        print(f"| {seq} | " + " | ".join(cells) + " |")
+        row = cells(seq, lambda k: f"{k['outcome_agree']:.2f} ({k['surrol_success']:.2f} / {k['ours_success']:.2f})")
+        print(f"| {seq} | " + " | ".join(row) + " |")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "results/reference/fidelity/baseline-v4.json")
+    main(sys.argv[1:] or ["results/reference/fidelity/baseline-v4.json"])

@@ -183,9 +183,13 @@ pub struct KindSummary {
     pub ours_success: f32,
 }
 
-/// Replays every episode of a recording and summarises them.
-pub fn summarise(recording: &Recording) -> (KindSummary, Vec<EpisodeReplay>) {
-    let mut env = Env::new(recording.task);
+/// Replays every episode of a recording in scene version `version` (one of
+/// `BUILDABLE_SCENE_VERSIONS`) and summarises them.
+pub fn summarise(
+    recording: &Recording,
+    version: u32,
+) -> Result<(KindSummary, Vec<EpisodeReplay>), crate::env::EnvError> {
+    let mut env = Env::with_version(recording.task, version)?;
     let mut replays = vec![];
     let mut refused_because = vec![];
     for e in &recording.episodes {
@@ -232,7 +236,7 @@ pub fn summarise(recording: &Recording) -> (KindSummary, Vec<EpisodeReplay>) {
         surrol_success: share(&|r| r.surrol_success),
         ours_success: share(&|r| r.ours_success),
     };
-    (summary, replays)
+    Ok((summary, replays))
 }
 
 #[cfg(test)]

@@ -118,27 +118,38 @@ pub fn fixture_digests() -> Vec<RolloutDigest> {
     v
 }
 
-/// Seconds spent stepping and resetting over `episodes` full episodes, and the steps taken;
-/// the policy's own time is left out. `now()` is the caller's clock in seconds (`Instant`
-/// natively, `performance.now()` in the browser), so `acssil bench env` and the wasm
-/// benchmark time the same loop.
+/// What [`time_episodes`] measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeTiming {
+    /// Seconds spent stepping and resetting.
+    pub stepping: f64,
+    pub resetting: f64,
+    pub steps: usize,
+    /// Episodes that ended in success.
+    pub successes: usize,
+}
+
+/// Seconds spent stepping and resetting `env` over `episodes` full episodes, the steps taken
+/// and the successes; the policy's own time is left out. `now()` is the caller's clock in
+/// seconds (`Instant` natively, `performance.now()` in the browser), so `acssil bench env`
+/// and the wasm benchmark time the same loop.
 pub fn time_episodes(
-    task: Task,
+    env: &mut Env,
     policy: DigestPolicy,
     episodes: usize,
     seed: u64,
     now: &dyn Fn() -> f64,
-) -> (f64, f64, usize) {
-    let mut env = Env::new(task);
+) -> EpisodeTiming {
     let mut seeds = stream(seed, Stream::Env);
     let mut noise = stream(seed, Stream::Actions);
-    let (mut stepping, mut resetting, mut steps) = (0.0, 0.0, 0);
-    let mut action = vec![0.0f32; task.act_dim()];
+    let (mut stepping, mut resetting, mut steps, mut successes) = (0.0, 0.0, 0, 0);
+    let mut action = vec![0.0f32; env.task().act_dim()];
     for _ in 0..episodes {
         let t0 = now();
         let mut obs = env.reset(seeds.next_u64());
         resetting += now() - t0;
-        let mut expert = Expert::new(&env).expect("env was just reset");
+        let mut expert = Expert::new(env).expect("env was just reset");
+        let mut success = false;
         for _ in 0..MAX_STEPS {
             match policy {
                 DigestPolicy::Expert => action = expert.act(&obs),
@@ -148,8 +159,10 @@ pub fn time_episodes(
             let step = env.step(&action).expect("well-formed action");
             stepping += now() - t0;
             steps += 1;
+            success = step.success;
             obs = step.obs;
         }
+        successes += success as usize;
     }
-    (stepping, resetting, steps)
+    EpisodeTiming { stepping, resetting, steps, successes }
 }

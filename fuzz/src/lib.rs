@@ -35,7 +35,7 @@ pub fn run(target: &str, data: &[u8]) {
 pub fn record(data: &[u8]) {
     if let Ok(mut rec) = acssil_core::io::record::from_bytes(data) {
         rec.episodes.truncate(1);
-        let _ = acssil_core::fidelity::summarise(&rec);
+        let _ = acssil_core::fidelity::summarise(&rec, acssil_core::env::SCENE_VERSION);
     }
 }
 

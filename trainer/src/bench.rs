@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use acssil_core::env::Task;
+use acssil_core::env::{Env, Task};
 use acssil_core::learn::kernels::{self, Kernels};
 use acssil_core::rollout::{time_episodes, DigestPolicy};
 use acssil_core::seed::{stream, Stream};
@@ -29,6 +29,9 @@ pub struct EnvBenchArgs {
     /// One JSON line per task and policy.
     #[arg(long)]
     json: bool,
+    /// The scene version to step (4 or 5; default: this build's default version).
+    #[arg(long, default_value_t = acssil_core::env::SCENE_VERSION)]
+    scene_version: u32,
 }
 
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
@@ -47,21 +50,32 @@ fn env_bench(args: EnvBenchArgs) -> anyhow::Result<()> {
         for (policy, name) in [(DigestPolicy::Expert, "expert"), (DigestPolicy::Random, "random")] {
             let start = Instant::now();
             let clock = || start.elapsed().as_secs_f64();
-            let (stepping, resetting, steps) = time_episodes(task, policy, args.episodes, args.seed, &clock);
-            let rate = steps as f64 / stepping;
-            let with_reset = steps as f64 / (stepping + resetting);
+            let mut env = Env::with_version(task, args.scene_version)?;
+            let t = time_episodes(&mut env, policy, args.episodes, args.seed, &clock);
+            let rate = t.steps as f64 / t.stepping;
+            let with_reset = t.steps as f64 / (t.stepping + t.resetting);
+            let success = t.successes as f64 / args.episodes as f64;
             if args.json {
                 println!(
                     "{}",
                     serde_json::json!({
                         "task": task.name(),
                         "policy": name,
+                        "scene_version": args.scene_version,
                         "steps_per_s": rate.round(),
                         "steps_per_s_with_reset": with_reset.round(),
+                        "success_rate": success,
                     })
                 );
             } else {
-                println!("{:<15} {:<7} {:>9.0} steps/s  {:>9.0} with resets", task.name(), name, rate, with_reset);
+                println!(
+                    "{:<15} {:<7} {:>9.0} steps/s  {:>9.0} with resets  success {:.3}",
+                    task.name(),
+                    name,
+                    rate,
+                    with_reset,
+                    success
+                );
             }
         }
     }

@@ -30,6 +30,9 @@ pub struct FidelityArgs {
     /// Fail if any number is worse than this baseline's (a file written by --json).
     #[arg(long)]
     check: Option<PathBuf>,
+    /// The scene version to replay in (4 or 5; default: this build's default version).
+    #[arg(long, default_value_t = SCENE_VERSION)]
+    scene_version: u32,
 }
 
 /// What `--json` writes and `--check` reads.
@@ -78,16 +81,20 @@ pub type Measured = Vec<(KindSummary, Vec<EpisodeReplay>)>;
 
 /// Replays every recording (calling `done` after each); returns the report and each file's
 /// episodes.
-pub fn measure(files: &[PathBuf], done: &mut dyn FnMut(&Path)) -> anyhow::Result<(FidelityReport, Measured)> {
+pub fn measure(
+    files: &[PathBuf],
+    scene_version: u32,
+    done: &mut dyn FnMut(&Path),
+) -> anyhow::Result<(FidelityReport, Measured)> {
     let mut all = vec![];
     for f in files {
         let bytes = std::fs::read(f).with_context(|| format!("reading {}", f.display()))?;
         let rec = record::from_bytes(&bytes).with_context(|| format!("recording {}", f.display()))?;
-        all.push(summarise(&rec));
+        all.push(summarise(&rec, scene_version)?);
         done(f);
     }
     let kinds = all.iter().map(|(s, _)| s.clone()).collect();
-    Ok((FidelityReport { scene_version: SCENE_VERSION, kinds }, all))
+    Ok((FidelityReport { scene_version, kinds }, all))
 }
 
 /// Slack for float noise when comparing with a baseline measured on another machine.
@@ -181,7 +188,7 @@ pub fn run(args: FidelityArgs) -> anyhow::Result<()> {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    let (report, all) = measure(&files, &mut |path| {
+    let (report, all) = measure(&files, args.scene_version, &mut |path| {
         bar.set_message(path.display().to_string());
         bar.inc(1);
     })?;

@@ -61,8 +61,8 @@ impl WebEnv {
 pub fn bench_env(task: &str, episodes: usize, seed: u64, now: &js_sys::Function) -> Result<f64, JsValue> {
     let task: Task = task.parse().map_err(js_error)?;
     let clock = || now.call0(&JsValue::NULL).ok().and_then(|v| v.as_f64()).unwrap_or(0.0) / 1000.0;
-    let (stepping, resetting, steps) = time_episodes(task, DigestPolicy::Expert, episodes.max(1), seed, &clock);
-    Ok(steps as f64 / (stepping + resetting).max(1e-9))
+    let t = time_episodes(&mut Env::new(task), DigestPolicy::Expert, episodes.max(1), seed, &clock);
+    Ok(t.steps as f64 / (t.stepping + t.resetting).max(1e-9))
 }
 
 /// The digest of one expert (`policy = "expert"`) or random rollout, as a JS object.

@@ -4,8 +4,8 @@
 use glam::Vec3;
 use rapier3d::prelude::*;
 
-use super::gripper::{Psm, RotMode};
-use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene};
+use super::gripper::{Psm, RotMode, ToolModel};
+use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene, WeldLift};
 use super::start::{ArmStart, ObjectPose, StartState};
 use super::Task;
 use super::{needle_pick, tray, SCALING};
@@ -36,26 +36,22 @@ pub fn draw(rng: &mut Rng32) -> StartState {
 }
 
 /// Builds the scene of a validated start.
-pub fn build(start: &StartState) -> Scene {
-    let mut world = new_world();
-    tray::build(&mut world, false);
+pub fn build(start: &StartState, tool: ToolModel) -> Scene {
+    let mut world = new_world(tool);
+    let tray = tray::build(&mut world, false);
+    if tool == ToolModel::Servo {
+        super::servo::pass_tools_through(&mut world, &tray);
+    }
     let half = GAUZE_SIZE / 2.0;
     let pose = start.objects[0].pose();
-    let (object, object_collider) =
-        dynamic_body(&mut world, pose, ColliderBuilder::cuboid(half.x, half.y, half.z), GAUZE_MASS);
-    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], needle_pick::workspace());
-    Scene {
-        world,
-        arms: vec![arm],
-        kind: ObjectKind::Gauze,
-        object,
-        object_collider,
-        // obj_link1 = -1: the waypoint is the base itself.
-        waypoint_links: vec![Pose::IDENTITY],
-        goal_link: None,
-        goal: Vec3::from_array(start.goal),
-        weld: None,
-        distractors: vec![],
-        start_anchor: pose.translation,
-    }
+    let object = dynamic_body(&mut world, pose, ColliderBuilder::cuboid(half.x, half.y, half.z), GAUZE_MASS);
+    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], needle_pick::workspace(), tool, 0);
+    let goal = Vec3::from_array(start.goal);
+    // SurRoL welds once friction has lifted the gauze by 2.5 mm real.
+    let lift = WeldLift::Rises(0.0025 * super::SCALING);
+    // obj_link1 = -1: the waypoint is the base itself.
+    let mut scene =
+        Scene::new(world, vec![arm], ObjectKind::Gauze, object, vec![Pose::IDENTITY], None, goal, tool, lift);
+    scene.start_anchor = pose.translation;
+    scene
 }

@@ -11,6 +11,7 @@
 use glam::{Quat, Vec3};
 use rapier3d::prelude::*;
 
+use super::servo;
 use super::start::ArmStart;
 use super::{pybullet_euler, wrap_angle, SCALING};
 
@@ -51,6 +52,27 @@ pub enum RotMode {
     Pitch { e0: f32, e2: f32 },
 }
 
+/// How a tool is simulated, by scene version.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ToolModel {
+    /// Versions 1-4: a kinematic wrist and fingers; a closing finger stops where it first
+    /// touches the object (bisection), and nothing else touches the tool.
+    Kinematic,
+    /// Version 5: SurRoL's servos on dynamic bodies (`servo`).
+    Servo,
+}
+
+impl ToolModel {
+    /// The model of a scene version (5 and later: servos).
+    pub fn of_version(version: u32) -> ToolModel {
+        if version >= 5 {
+            ToolModel::Servo
+        } else {
+            ToolModel::Kinematic
+        }
+    }
+}
+
 /// SurRoL's jaw rule: a jaw action below 0 closes the jaw, any other opens it.
 pub fn jaw_closes(action: f32) -> bool {
     action < 0.0
@@ -76,14 +98,19 @@ pub struct Psm {
     pub wrist: RigidBodyHandle,
     pub fingers: [RigidBodyHandle; 2],
     pub finger_colliders: [ColliderHandle; 2],
-    from_pos: Vec3,
-    to_pos: Vec3,
-    from_angle: f32,
-    delta_angle: f32,
+    /// The servoed tool's finger joints (scene version 5); None for the kinematic tool.
+    pub finger_joints: Option<[ImpulseJointHandle; 2]>,
+    /// The servoed wrist's rotation as simulated (a collision can tilt it off its command).
+    pub(super) actual_rotation: Option<Quat>,
+    pub(super) from_pos: Vec3,
+    pub(super) to_pos: Vec3,
+    pub(super) from_angle: f32,
+    pub(super) delta_angle: f32,
 }
 
 impl Psm {
-    /// Adds a PSM to `world` at `pos` with the given rotation angle and jaw opening.
+    /// Adds arm `arm`'s PSM to `world` at `pos` with the given rotation angle and jaw opening.
+    #[allow(clippy::too_many_arguments)]
     pub fn spawn(
         world: &mut PhysicsWorld,
         mode: RotMode,
@@ -91,25 +118,52 @@ impl Psm {
         angle: f32,
         jaw: f32,
         workspace: (Vec3, Vec3),
+        tool: ToolModel,
+        arm: usize,
     ) -> Psm {
-        let wrist = world.bodies.insert(RigidBodyBuilder::kinematic_position_based());
-        let mut fingers = [wrist; 2];
-        let mut finger_colliders = [ColliderHandle::invalid(); 2];
-        for i in 0..2 {
-            fingers[i] = world.bodies.insert(RigidBodyBuilder::kinematic_position_based());
-            let capsule = ColliderBuilder::capsule_from_endpoints(
-                Vec3::new(0.0, FINGER_START, 0.0),
-                Vec3::new(0.0, TIP_OFFSET, 0.0),
-                FINGER_RADIUS,
-            )
-            .friction(1.0);
-            finger_colliders[i] = world.colliders.insert_with_parent(capsule, fingers[i], &mut world.bodies);
-        }
+        let half = [jaw / 2.0; 2];
+        let (wrist, fingers, finger_colliders, finger_joints) = match tool {
+            ToolModel::Kinematic => {
+                let wrist = world.bodies.insert(RigidBodyBuilder::kinematic_position_based());
+                let mut fingers = [wrist; 2];
+                let mut finger_colliders = [ColliderHandle::invalid(); 2];
+                for i in 0..2 {
+                    fingers[i] = world.bodies.insert(RigidBodyBuilder::kinematic_position_based());
+                    let capsule = ColliderBuilder::capsule_from_endpoints(
+                        Vec3::new(0.0, FINGER_START, 0.0),
+                        Vec3::new(0.0, TIP_OFFSET, 0.0),
+                        FINGER_RADIUS,
+                    )
+                    .friction(1.0);
+                    finger_colliders[i] = world.colliders.insert_with_parent(capsule, fingers[i], &mut world.bodies);
+                }
+                (wrist, fingers, finger_colliders, None)
+            }
+            ToolModel::Servo => {
+                let poses = tool_poses(pos, Self::rotation_for(mode, angle), half);
+                // CCD: at SurRoL's servo speed a finger crosses the wire within a sub-step.
+                let body = |pose: Pose| RigidBodyBuilder::dynamic().pose(pose).gravity_scale(0.0).ccd_enabled(true);
+                let wrist = world.bodies.insert(body(poses[0]).additional_mass_properties(servo::wrist_mass()));
+                let mut fingers = [wrist; 2];
+                let mut finger_colliders = [ColliderHandle::invalid(); 2];
+                let mut joints = [ImpulseJointHandle::invalid(); 2];
+                for i in 0..2 {
+                    fingers[i] = world.bodies.insert(body(poses[1 + i]));
+                    finger_colliders[i] = world.colliders.insert_with_parent(
+                        servo::finger_collider(arm, i),
+                        fingers[i],
+                        &mut world.bodies,
+                    );
+                    joints[i] = world.impulse_joints.insert(wrist, fingers[i], servo::finger_joint(), true);
+                }
+                (wrist, fingers, finger_colliders, Some(joints))
+            }
+        };
         let psm = Psm {
             mode,
             pos,
             angle,
-            half: [jaw / 2.0; 2],
+            half,
             closing: false,
             touching: [false; 2],
             ws_lo: workspace.0,
@@ -117,18 +171,29 @@ impl Psm {
             wrist,
             fingers,
             finger_colliders,
+            finger_joints,
+            actual_rotation: None,
             from_pos: pos,
             to_pos: pos,
             from_angle: angle,
             delta_angle: 0.0,
         };
-        psm.place(world, true);
+        if tool == ToolModel::Kinematic {
+            psm.place(world, true);
+        }
         psm
     }
 
-    /// Adds a PSM to `world` at a start's wrist, angle and jaw.
-    pub fn spawn_at(world: &mut PhysicsWorld, mode: RotMode, start: &ArmStart, workspace: (Vec3, Vec3)) -> Psm {
-        Psm::spawn(world, mode, Vec3::from_array(start.position), start.angle, start.jaw, workspace)
+    /// Adds arm `arm`'s PSM to `world` at a start's wrist, angle and jaw.
+    pub fn spawn_at(
+        world: &mut PhysicsWorld,
+        mode: RotMode,
+        start: &ArmStart,
+        workspace: (Vec3, Vec3),
+        tool: ToolModel,
+        arm: usize,
+    ) -> Psm {
+        Psm::spawn(world, mode, Vec3::from_array(start.position), start.angle, start.jaw, workspace, tool, arm)
     }
 
     /// Tool rotation for a yaw/pitch angle in this arm's mode.
@@ -141,8 +206,9 @@ impl Psm {
         }
     }
 
+    /// The tool's rotation: as commanded for the kinematic tool, as simulated for the servoed.
     pub fn rotation(&self) -> Quat {
-        Self::rotation_for(self.mode, self.angle)
+        self.actual_rotation.unwrap_or_else(|| Self::rotation_for(self.mode, self.angle))
     }
 
     /// Jaw reading: the angle between the fingers, radians.

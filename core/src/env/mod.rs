@@ -12,6 +12,7 @@
 pub mod expert;
 pub mod gripper;
 mod scene;
+pub mod servo;
 pub mod start;
 
 mod gauze_retrieve;
@@ -25,7 +26,8 @@ use core::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-pub use scene::{ObjectKind, Scene, TABLE_TOP};
+pub use gripper::ToolModel;
+pub use scene::{ObjectKind, Scene, WeldLift, TABLE_TOP};
 pub use start::{ArmStart, ObjectPose, StartError, StartState};
 
 /// Bumped whenever a change to a scene alters its trajectories (demo files record it).
@@ -34,7 +36,15 @@ pub use start::{ArmStart, ObjectPose, StartError, StartState};
 /// takes the weld in the step the holder opens.
 /// 4: PegTransfer's block hole closed at its corners to SurRoL's radius (a block over the goal
 /// peg could rest 6.4 mm real off it and fail); the other tasks' trajectories are unchanged.
+/// 5 (selectable, not yet the default): SurRoL's tool as servos on dynamic bodies: it collides
+/// with the supports, the object and the other arm, fingers are force-limited joints, the
+/// wrist follows SurRoL's servo profile inside a step, and SurRoL's grasp rule (activate on a
+/// close, weld after the lift, force-limited, dropped on lost contact). See docs/scenes.md.
 pub const SCENE_VERSION: u32 = 4;
+
+/// The scene versions this build can simulate: 4 (the kinematic tool) and 5 (the servoed
+/// one). Older versions are read in reports, not rebuilt.
+pub const BUILDABLE_SCENE_VERSIONS: [u32; 2] = [4, 5];
 
 /// The versions above that changed each task's trajectories (1 is every task's first).
 const CHANGED_IN: [(Task, &[u32]); 4] = [
@@ -169,6 +179,8 @@ pub enum EnvError {
     EpisodeOver(usize),
     #[error("step called before reset")]
     NotReset,
+    #[error("scene version {0} cannot be built by this code; it builds versions 4 and 5")]
+    UnknownSceneVersion(u32),
 }
 
 /// A goal-conditioned observation, as in gym's GoalEnv.
@@ -211,17 +223,32 @@ pub fn compute_reward(achieved: &[f32; 3], desired: &[f32; 3], task: Task) -> f3
 /// state (contacts, joints, grasp flags) carries over between episodes.
 pub struct Env {
     task: Task,
+    version: u32,
     scene: Option<Scene>,
     t: usize,
 }
 
 impl Env {
+    /// An env of the default scene version ([`SCENE_VERSION`]).
     pub fn new(task: Task) -> Self {
-        Env { task, scene: None, t: 0 }
+        Env { task, version: SCENE_VERSION, scene: None, t: 0 }
+    }
+
+    /// An env of a given scene version, one of [`BUILDABLE_SCENE_VERSIONS`].
+    pub fn with_version(task: Task, version: u32) -> Result<Self, EnvError> {
+        if !BUILDABLE_SCENE_VERSIONS.contains(&version) {
+            return Err(EnvError::UnknownSceneVersion(version));
+        }
+        Ok(Env { task, version, scene: None, t: 0 })
     }
 
     pub fn task(&self) -> Task {
         self.task
+    }
+
+    /// The scene version this env simulates.
+    pub fn version(&self) -> u32 {
+        self.version
     }
 
     /// Steps taken in the current episode.
@@ -257,11 +284,12 @@ impl Env {
     /// is refused, and the env keeps its current episode.
     pub fn reset_from(&mut self, start: &StartState) -> Result<GoalObs, StartError> {
         let start = start.validated(self.task)?;
+        let tool = ToolModel::of_version(self.version);
         let mut scene = match self.task {
-            Task::NeedlePick => needle_pick::build(&start),
-            Task::GauzeRetrieve => gauze_retrieve::build(&start),
-            Task::PegTransfer => peg_transfer::build(&start),
-            Task::NeedleRegrasp => needle_regrasp::build(&start),
+            Task::NeedlePick => needle_pick::build(&start, tool),
+            Task::GauzeRetrieve => gauze_retrieve::build(&start, tool),
+            Task::PegTransfer => peg_transfer::build(&start, tool),
+            Task::NeedleRegrasp => needle_regrasp::build(&start, tool),
         };
         let bodies: Vec<_> = core::iter::once(scene.object).chain(scene.distractors.iter().copied()).collect();
         start::check_supports(&scene, &bodies)?;

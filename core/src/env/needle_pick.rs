@@ -4,8 +4,8 @@
 use glam::Vec3;
 use rapier3d::prelude::*;
 
-use super::gripper::{Psm, RotMode};
-use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene};
+use super::gripper::{Psm, RotMode, ToolModel};
+use super::scene::{dynamic_body, new_world, yaw_pose, ObjectKind, Scene, WeldLift};
 use super::start::{ArmStart, ObjectPose, StartState};
 use super::tray;
 use super::Task;
@@ -74,23 +74,21 @@ pub fn draw(rng: &mut Rng32) -> StartState {
 pub const START_WRIST: Vec3 = Vec3::new(2.5, 0.25, 3.601);
 
 /// Builds the scene of a validated start.
-pub fn build(start: &StartState) -> Scene {
-    let mut world = new_world();
-    tray::build(&mut world, true);
-    let pose = start.objects[0].pose();
-    let (object, object_collider) = dynamic_body(&mut world, pose, needle_collider(), NEEDLE_MASS);
-    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], workspace());
-    Scene {
-        world,
-        arms: vec![arm],
-        kind: ObjectKind::Needle,
-        object,
-        object_collider,
-        waypoint_links: vec![needle_link(1)],
-        goal_link: Some(needle_link(1)),
-        goal: Vec3::from_array(start.goal),
-        weld: None,
-        distractors: vec![],
-        start_anchor: pose.translation,
+pub fn build(start: &StartState, tool: ToolModel) -> Scene {
+    let mut world = new_world(tool);
+    let tray = tray::build(&mut world, true);
+    if tool == ToolModel::Servo {
+        super::servo::pass_tools_through(&mut world, &tray);
     }
+    let pose = start.objects[0].pose();
+    let object = dynamic_body(&mut world, pose, needle_collider(), NEEDLE_MASS);
+    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], workspace(), tool, 0);
+    let goal = Vec3::from_array(start.goal);
+    // SurRoL welds once friction has lifted link 1 by 5 mm real.
+    let lift = WeldLift::Rises(0.005 * super::SCALING);
+    let link = Some(needle_link(1));
+    let mut scene =
+        Scene::new(world, vec![arm], ObjectKind::Needle, object, vec![needle_link(1)], link, goal, tool, lift);
+    scene.start_anchor = pose.translation;
+    scene
 }

@@ -4,9 +4,9 @@
 
 use glam::{Quat, Vec3};
 
-use super::gripper::{Psm, RotMode, FINGER_RADIUS, TIP_OFFSET};
+use super::gripper::{Psm, RotMode, ToolModel, FINGER_RADIUS, TIP_OFFSET};
 use super::needle_pick::{needle_collider, needle_link, NEEDLE_MASS, WIRE_RADIUS};
-use super::scene::{dynamic_body, new_world, ObjectKind, Scene};
+use super::scene::{dynamic_body, new_world, ObjectKind, Scene, WeldLift};
 use super::start::{ArmStart, ObjectPose, StartState};
 use super::Task;
 use super::{wrap_angle, SCALING};
@@ -86,25 +86,27 @@ pub fn draw(rng: &mut Rng32) -> StartState {
 
 /// Builds the scene of a validated start: PSM1 closed on the needle and welded to it, as
 /// SurRoL's reset leaves it.
-pub fn build(start: &StartState) -> Scene {
-    let mut world = new_world();
+pub fn build(start: &StartState, tool: ToolModel) -> Scene {
+    let mut world = new_world(tool);
     let pose = start.objects[0].pose();
-    let (object, object_collider) = dynamic_body(&mut world, pose, needle_collider(), NEEDLE_MASS);
-    let psm1 = Psm::spawn_at(&mut world, pitch_mode(0), &start.arms[0], workspace(0));
-    let psm2 = Psm::spawn_at(&mut world, pitch_mode(1), &start.arms[1], workspace(1));
-    let mut scene = Scene {
+    let object = dynamic_body(&mut world, pose, needle_collider(), NEEDLE_MASS);
+    let psm1 = Psm::spawn_at(&mut world, pitch_mode(0), &start.arms[0], workspace(0), tool, 0);
+    let psm2 = Psm::spawn_at(&mut world, pitch_mode(1), &start.arms[1], workspace(1), tool, 1);
+    let goal = Vec3::from_array(start.goal);
+    let links = vec![needle_link(4), needle_link(5)];
+    // SurRoL's bimanual task welds as soon as a close finds both fingers on the needle.
+    let mut scene = Scene::new(
         world,
-        arms: vec![psm1, psm2],
-        kind: ObjectKind::Needle,
+        vec![psm1, psm2],
+        ObjectKind::Needle,
         object,
-        object_collider,
-        waypoint_links: vec![needle_link(4), needle_link(5)],
-        goal_link: Some(needle_link(4)),
-        goal: Vec3::from_array(start.goal),
-        weld: None,
-        distractors: vec![],
-        start_anchor: pose.transform_point(needle_link(5).translation),
-    };
+        links,
+        Some(needle_link(4)),
+        goal,
+        tool,
+        WeldLift::Immediately,
+    );
+    scene.start_anchor = pose.transform_point(needle_link(5).translation);
     scene.arms[0].closing = true;
     scene.weld_to(0);
     scene

@@ -5,9 +5,9 @@
 use glam::{Quat, Vec3};
 use rapier3d::prelude::*;
 
-use super::gripper::{Psm, RotMode};
+use super::gripper::{Psm, RotMode, ToolModel};
 use super::needle_pick::workspace;
-use super::scene::{dynamic_body, fixed_box, new_world, yaw_pose, ObjectKind, Scene, FRICTION};
+use super::scene::{dynamic_body, fixed_box, new_world, yaw_pose, ObjectKind, Scene, WeldLift, FRICTION};
 use super::start::{ArmStart, ObjectPose, StartState};
 use super::Task;
 use super::SCALING;
@@ -115,33 +115,37 @@ pub fn draw(rng: &mut Rng32) -> StartState {
 }
 
 /// Builds the scene of a validated start.
-pub fn build(start: &StartState) -> Scene {
-    let mut world = new_world();
+pub fn build(start: &StartState, tool: ToolModel) -> Scene {
+    let mut world = new_world(tool);
     fixed_box(&mut world, BOARD_CENTRE, BOARD_SIZE);
+    let mut pegs = vec![];
     for (x, y) in PEGS_XY {
-        world.colliders.insert(
-            ColliderBuilder::cylinder(PEG_LENGTH / 2.0, PEG_RADIUS)
-                .position(Pose::from_parts(Vec3::new(x, y, PEG_Z), Quat::from_rotation_x(core::f32::consts::FRAC_PI_2)))
-                .friction(FRICTION),
+        pegs.push(
+            world.colliders.insert(
+                ColliderBuilder::cylinder(PEG_LENGTH / 2.0, PEG_RADIUS)
+                    .position(Pose::from_parts(
+                        Vec3::new(x, y, PEG_Z),
+                        Quat::from_rotation_x(core::f32::consts::FRAC_PI_2),
+                    ))
+                    .friction(FRICTION),
+            ),
         );
+    }
+    if tool == ToolModel::Servo {
+        super::servo::pass_tools_through(&mut world, &pegs);
     }
     let blocks: Vec<(RigidBodyHandle, ColliderHandle)> =
         start.objects.iter().map(|o| dynamic_body(&mut world, o.pose(), block_collider(), BLOCK_MASS)).collect();
-    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], workspace());
-    let (object, object_collider) = blocks[start.target];
-    Scene {
-        world,
-        arms: vec![arm],
-        kind: ObjectKind::Block,
-        object,
-        object_collider,
-        waypoint_links: vec![block_link1()],
-        goal_link: None,
-        goal: Vec3::from_array(start.goal),
-        weld: None,
-        distractors: blocks.iter().map(|b| b.0).filter(|&b| b != object).collect(),
-        start_anchor: Vec3::from_array(start.objects[start.target].position),
-    }
+    let arm = Psm::spawn_at(&mut world, RotMode::Yaw, &start.arms[0], workspace(), tool, 0);
+    let object = blocks[start.target];
+    let goal = Vec3::from_array(start.goal);
+    // SurRoL welds once friction has lifted the block 1 cm real above the goal.
+    let lift = WeldLift::AboveGoal(0.01 * super::SCALING);
+    let mut scene =
+        Scene::new(world, vec![arm], ObjectKind::Block, object, vec![block_link1()], None, goal, tool, lift);
+    scene.distractors = blocks.iter().map(|b| b.0).filter(|&b| b != object.0).collect();
+    scene.start_anchor = Vec3::from_array(start.objects[start.target].position);
+    scene
 }
 
 #[cfg(test)]

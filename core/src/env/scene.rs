@@ -4,16 +4,40 @@
 use glam::{Quat, Vec3};
 use rapier3d::prelude::*;
 
-use super::gripper::Psm;
+use super::gripper::{Psm, ToolModel};
+use super::servo::{self, servo_share, SERVO_SETTLE_SUBSTEPS, SERVO_SUBSTEPS};
 use super::{pybullet_euler, GoalObs};
 
-/// Rapier sub-steps per env step (SurRoL runs 48 of 1/240 s). Chosen by measuring speed and
-/// the experts' success together; see docs/scenes.md.
+/// Rapier sub-steps per env step with the kinematic tool (SurRoL runs 48 of 1/240 s). Chosen
+/// by measuring speed and the experts' success together; see docs/scenes.md.
 pub const SUBSTEPS: usize = 4;
 /// Simulated time per env step, as SurRoL's `step(0.2)`.
 pub const STEP_SECONDS: f32 = 0.2;
-/// Sub-steps of settling after a reset, with the arms still.
+/// Sub-steps of settling after a reset, with the arms still (kinematic tool).
 pub const SETTLE_SUBSTEPS: usize = 4;
+
+/// When SurRoL's `_step_callback` welds an activated grasp (`_meet_contact_constraint_requirement`),
+/// read on the achieved-goal point (the needle's link 1, or the object's centre of mass).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum WeldLift {
+    /// At once (NeedleRegrasp).
+    Immediately,
+    /// Once friction has lifted the point this far above where it settled (NeedlePick
+    /// 0.005 x SCALING, GauzeRetrieve 0.0025 x SCALING).
+    Rises(f32),
+    /// Once the point is this far above the goal (PegTransfer 0.01 x SCALING).
+    AboveGoal(f32),
+}
+
+impl ToolModel {
+    /// Rapier sub-steps per env step, and after a reset.
+    pub fn substeps(self) -> (usize, usize) {
+        match self {
+            ToolModel::Kinematic => (SUBSTEPS, SETTLE_SUBSTEPS),
+            ToolModel::Servo => (SERVO_SUBSTEPS, SERVO_SETTLE_SUBSTEPS),
+        }
+    }
+}
 /// Lateral friction of objects and fingers (SurRoL's URDFs).
 pub const FRICTION: f32 = 1.0;
 /// Top of SurRoL's table (`table.urdf` at (0.5, 0, 0.001) x 5), under every task: the padded
@@ -49,6 +73,15 @@ pub struct Scene {
     pub distractors: Vec<RigidBodyHandle>,
     /// Where the target object started (PegTransfer: its peg), for the expert.
     pub start_anchor: Vec3,
+    /// How the tool is simulated (scene version 5: servos).
+    pub tool: ToolModel,
+    /// The servoed tool's grasp state, SurRoL's `_activated`: the arm whose close found both
+    /// fingers on the object, welded or waiting for its lift.
+    pub activated: Option<usize>,
+    /// When an activated grasp is welded (servoed tool).
+    pub weld_lift: WeldLift,
+    /// The achieved-goal height above which an activated grasp welds, set after the settle.
+    weld_floor: Option<f32>,
 }
 
 /// A world in SurRoL's frame: z up, gravity -9.81 (unscaled, as SurRoL has it), tolerances
@@ -57,10 +90,10 @@ pub struct Scene {
 /// of about -490 and wrecked the learners' normalisers). The table is a thick box, not a
 /// half-space: rapier's CCD stops a falling needle at a box, while it sank up to 8 cm into a
 /// half-space before being pushed out.
-pub fn new_world() -> PhysicsWorld {
+pub fn new_world(tool: ToolModel) -> PhysicsWorld {
     let mut world = PhysicsWorld::new();
     world.gravity = Vec3::new(0.0, 0.0, -9.81);
-    world.integration_parameters.dt = STEP_SECONDS / SUBSTEPS as f32;
+    world.integration_parameters.dt = STEP_SECONDS / tool.substeps().0 as f32;
     world.integration_parameters.length_unit = 0.1;
     world.colliders.insert(
         ColliderBuilder::cuboid(TABLE_HALF_SIZE.x, TABLE_HALF_SIZE.y, TABLE_HALF_SIZE.z)
@@ -94,6 +127,38 @@ pub fn yaw_pose(pos: Vec3, yaw: f32) -> Pose {
 }
 
 impl Scene {
+    /// A scene of `arms` around `object`, nothing held yet.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        world: PhysicsWorld,
+        arms: Vec<Psm>,
+        kind: ObjectKind,
+        (object, object_collider): (RigidBodyHandle, ColliderHandle),
+        waypoint_links: Vec<Pose>,
+        goal_link: Option<Pose>,
+        goal: Vec3,
+        tool: ToolModel,
+        weld_lift: WeldLift,
+    ) -> Scene {
+        Scene {
+            world,
+            arms,
+            kind,
+            object,
+            object_collider,
+            waypoint_links,
+            goal_link,
+            goal,
+            weld: None,
+            distractors: vec![],
+            start_anchor: Vec3::ZERO,
+            tool,
+            activated: None,
+            weld_lift,
+            weld_floor: None,
+        }
+    }
+
     /// The object's body pose.
     pub fn object_pose(&self) -> Pose {
         *self.world.bodies[self.object].position()
@@ -147,6 +212,9 @@ impl Scene {
     /// nothing, so without this the needle was held by nothing for the first sub-step and was
     /// welded where it had sagged to (0.4 mm; 0.03 mm with it, `core/tests/hand_over.rs`).
     pub fn apply_action(&mut self, action: &[f32]) {
+        if self.tool == ToolModel::Servo {
+            return self.apply_servo_action(action);
+        }
         for (i, a) in action.chunks_exact(5).enumerate() {
             self.arms[i].command(a);
             if !self.arms[i].closing {
@@ -157,13 +225,65 @@ impl Scene {
         self.run_substeps(SUBSTEPS, true);
     }
 
+    /// One env step with the servoed tool, in SurRoL's order: per arm, the command, then on a
+    /// close `_activate` (both fingers on the object at the end of the step before, no arm
+    /// activated yet) or on an open `_release`; the physics; then `_step_callback`: an
+    /// activated grasp welds once its lift is met, and a weld is dropped when no finger of
+    /// its arm touches the object any more.
+    fn apply_servo_action(&mut self, action: &[f32]) {
+        for (i, a) in action.chunks_exact(5).enumerate() {
+            self.arms[i].command(a);
+            if self.arms[i].closing {
+                if self.activated.is_none() && self.arms[i].touching.iter().all(|&t| t) {
+                    self.activated = Some(i);
+                }
+            } else if self.activated == Some(i) {
+                self.release(i);
+            }
+        }
+        self.run_servo_substeps(self.tool.substeps().0, false);
+        if let Some(i) = self.activated {
+            if self.weld.is_none() {
+                if self.weld_floor.is_none_or(|floor| self.achieved_goal().z > floor) {
+                    self.weld_to(i);
+                }
+            } else if !self.arms[i].touching.iter().any(|&t| t) {
+                self.release(i);
+            }
+        }
+    }
+
     /// Lets the world settle after building it, arms still.
     pub fn settle(&mut self) {
         for arm in &mut self.arms {
             arm.command(&[0.0, 0.0, 0.0, 0.0, if arm.closing { -1.0 } else { 1.0 }]);
         }
+        if self.tool == ToolModel::Servo {
+            // Jaws held as built: SurRoL's reset commands no jaw.
+            self.run_servo_substeps(SERVO_SETTLE_SUBSTEPS, true);
+            self.weld_floor = match self.weld_lift {
+                WeldLift::Immediately => None,
+                WeldLift::Rises(d) => Some(self.achieved_goal().z + d),
+                WeldLift::AboveGoal(d) => Some(self.goal.z + d),
+            };
+            return;
+        }
         // Jaws frozen: settling leaves them as built.
         self.run_substeps(SETTLE_SUBSTEPS, false);
+    }
+
+    fn run_servo_substeps(&mut self, n: usize, hold_jaws: bool) {
+        let dt = self.world.integration_parameters.dt;
+        let share = servo_share(self.tool.substeps().0);
+        for _ in 0..n {
+            for arm in &self.arms {
+                arm.drive(&mut self.world, share, dt, hold_jaws);
+            }
+            self.world.step();
+            for arm in &mut self.arms {
+                arm.sync(&self.world, self.object_collider);
+            }
+        }
     }
 
     fn run_substeps(&mut self, n: usize, move_jaws: bool) {
@@ -193,15 +313,31 @@ impl Scene {
     }
 
     /// Fixes the object to arm i's wrist at their current relative pose.
+    /// With the servoed tool the weld is SurRoL's: force-limited, from the wrist body's pose
+    /// as simulated, and it activates the arm.
     pub fn weld_to(&mut self, i: usize) {
-        let wrist = self.arms[i].wrist_pose();
         let object = self.object_pose();
-        let joint = FixedJointBuilder::new().local_frame1(Pose::IDENTITY).local_frame2(object.inverse() * wrist);
-        let h = self.world.impulse_joints.insert(self.arms[i].wrist, self.object, joint, true);
+        let h = match self.tool {
+            ToolModel::Kinematic => {
+                let wrist = self.arms[i].wrist_pose();
+                let joint =
+                    FixedJointBuilder::new().local_frame1(Pose::IDENTITY).local_frame2(object.inverse() * wrist);
+                self.world.impulse_joints.insert(self.arms[i].wrist, self.object, joint, true)
+            }
+            ToolModel::Servo => {
+                let wrist = *self.world.bodies[self.arms[i].wrist].position();
+                let joint = servo::weld_joint(object.inverse() * wrist);
+                self.activated = Some(i);
+                self.world.impulse_joints.insert(self.arms[i].wrist, self.object, joint, true)
+            }
+        };
         self.weld = Some((i, h));
     }
 
     fn release(&mut self, i: usize) {
+        if self.activated == Some(i) {
+            self.activated = None;
+        }
         if let Some((arm, h)) = self.weld {
             if arm == i {
                 self.world.impulse_joints.remove(h, true);

@@ -2,7 +2,7 @@
 //! NeedlePick a foam pad on it.
 
 use glam::Vec3;
-use rapier3d::prelude::{ColliderBuilder, PhysicsWorld, SharedShape};
+use rapier3d::prelude::{ColliderBuilder, ColliderHandle, PhysicsWorld, SharedShape};
 
 use super::scene::{fixed_box, FRICTION};
 use super::SCALING;
@@ -42,41 +42,44 @@ pub fn surface_top(with_pad: bool) -> f32 {
     }
 }
 
-/// Builds the tray and returns the height of the surface objects rest on.
-pub fn build(world: &mut PhysicsWorld, with_pad: bool) -> f32 {
+/// Builds the tray and returns its colliders.
+pub fn build(world: &mut PhysicsWorld, with_pad: bool) -> Vec<ColliderHandle> {
     let s = SCALING;
     let z0 = base(with_pad);
     let (cx, cy) = CENTRE;
     let (plate_centre, plate_half) = plate(with_pad);
-    fixed_box(world, Vec3::new(cx, cy, plate_centre), Vec3::new(0.120 * s, 0.196 * s, 2.0 * plate_half));
+    let mut parts = vec![];
+    parts.push(fixed_box(world, Vec3::new(cx, cy, plate_centre), Vec3::new(0.120 * s, 0.196 * s, 2.0 * plate_half)));
     for sy in [-1.0, 1.0] {
-        fixed_box(
+        parts.push(fixed_box(
             world,
             Vec3::new(cx, cy + sy * 0.095 * s, z0 + 0.011 * s),
             Vec3::new(0.120 * s, 0.003 * s, 0.022 * s),
-        );
+        ));
     }
     for sx in [-1.0, 1.0] {
-        fixed_box(
+        parts.push(fixed_box(
             world,
             Vec3::new(cx + sx * 0.058 * s, cy, z0 + 0.011 * s),
             Vec3::new(0.003 * s, 0.196 * s, 0.022 * s),
-        );
+        ));
     }
     if with_pad {
         let (pad_centre, pad_h) = pad(z0);
-        fixed_box(world, Vec3::new(cx, cy, pad_centre), Vec3::new(0.101 * s, 0.170 * s, pad_h));
+        parts.push(fixed_box(world, Vec3::new(cx, cy, pad_centre), Vec3::new(0.101 * s, 0.170 * s, pad_h)));
     } else {
         // Without the pad the 1.8 mm (sim) plate itself carries the object, and a finger
         // pressing the gauze down pushed it into the plate, where a box inside a box has no
         // contact, and it fell for ever (a learned policy found this). A half-space at the
         // plate's top keeps every contact below it pointing up: SurRoL's table under the tray
         // is level with the plate to within 1.5 mm. The thin plate stays for the view.
-        world.colliders.insert(
-            ColliderBuilder::new(SharedShape::halfspace(Vec3::Z))
-                .translation(Vec3::new(cx, cy, surface_top(false)))
-                .friction(FRICTION),
+        parts.push(
+            world.colliders.insert(
+                ColliderBuilder::new(SharedShape::halfspace(Vec3::Z))
+                    .translation(Vec3::new(cx, cy, surface_top(false)))
+                    .friction(FRICTION),
+            ),
         );
     }
-    surface_top(with_pad)
+    parts
 }
