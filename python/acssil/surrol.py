@@ -92,9 +92,10 @@ class SurrolEnv(gym.Env):
     metadata = {"render.modes": ["human", "rgb_array"]}
     reward_range = (-1.0, 0.0)
 
-    def __init__(self, task="needle-pick", render_mode=None):
+    def __init__(self, task="needle-pick", render_mode=None, scene_version=4):
         # render_mode is accepted for SurRoL's signature; there is no GUI ("human" draws nothing).
-        self._env = _acssil.Env(SURROL_IDS.get(task, task))  # a task name or a SurRoL id
+        # scene_version: 4, or 5 (SurRoL's servoed tool; docs/scenes.md).
+        self._env = _acssil.Env(SURROL_IDS.get(task, task), scene_version)  # a task name or a SurRoL id
         self.task = self._env.task
         self.observation_space = spaces.Dict(
             {"desired_goal": _box(3), "achieved_goal": _box(3), "observation": _box(self._env.obs_dim)}

@@ -35,8 +35,8 @@ struct Episodes {
 }
 
 impl Episodes {
-    fn new(task: Task) -> Self {
-        Episodes { env: env::Env::new(task), seeds: None, expert: None, start: None }
+    fn new(env: env::Env) -> Self {
+        Episodes { env, seeds: None, expert: None, start: None }
     }
 
     /// Episode 0 of `acssil eval --seed seed`, or with no seed the next episode of the last.
@@ -89,10 +89,18 @@ struct Env {
 
 #[pymethods]
 impl Env {
+    /// `scene_version`: 4 (the default) or 5 (SurRoL's servoed tool, docs/scenes.md).
     #[new]
-    fn new(task: &str) -> PyResult<Self> {
+    #[pyo3(signature = (task, scene_version=env::SCENE_VERSION))]
+    fn new(task: &str, scene_version: u32) -> PyResult<Self> {
         let task = parse_task(task)?;
-        Ok(Env { task, inner: Episodes::new(task) })
+        let inner = env::Env::with_version(task, scene_version).map_err(value_error)?;
+        Ok(Env { task, inner: Episodes::new(inner) })
+    }
+
+    #[getter]
+    fn scene_version(&self) -> u32 {
+        self.inner.env.version()
     }
 
     #[getter]
@@ -326,7 +334,7 @@ impl VecEnv {
             .map(|t| {
                 let size = num_envs / threads + usize::from(t < num_envs % threads);
                 EnvChunk {
-                    envs: (0..size).map(|_| Episodes::new(task)).collect(),
+                    envs: (0..size).map(|_| Episodes::new(env::Env::new(task))).collect(),
                     ended: vec![false; size],
                     job: Job::Idle,
                     out: vec![],

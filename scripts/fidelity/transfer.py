@@ -13,6 +13,8 @@ SIMPLER (simpler-env/SimplerEnv, simpler_env/utils/metrics.py).
     python3 scripts/fidelity/transfer.py results/reference/fidelity/*/policy-*.safetensors \\
         --out results/reference/fidelity/transfer.json
 
+`--scene-version 5` runs our side in scene version 5 (`transfer-v5.json`).
+
 Needs the project's Python package (`pip install ./python`), safetensors and gym 0.15.6.
 """
 
@@ -34,10 +36,10 @@ from record_surrol import policy_actor  # noqa: E402  (the same forward pass Sur
 STEPS = 50
 
 
-def run_ours(task, act, starts=None, seed=None, episodes=STEPS):
+def run_ours(task, act, starts=None, seed=None, episodes=STEPS, scene_version=4):
     """Success at the final step of each episode: from recorded starts, or `acssil eval`'s own
-    draws for `seed` (episode 0 of `--seed seed` and on)."""
-    env = acssil.surrol.SurrolEnv(task)
+    draws for `seed` (episode 0 of `--seed seed` and on), in our scene version `scene_version`."""
+    env = acssil.surrol.SurrolEnv(task, scene_version=scene_version)
     wins = []
     if starts is None:
         env.seed(seed)
@@ -85,6 +87,7 @@ def main(argv=None):
     ap.add_argument("--out", help="write the rows and rank agreements as JSON")
     ap.add_argument("--seed", type=int, default=1000, help="our own draws' seed (acssil eval --seed)")
     ap.add_argument("--markdown", action="store_true", help="print the rows and rank agreements as markdown tables")
+    ap.add_argument("--scene-version", type=int, default=4, help="our scene version to run in (4 or 5)")
     args = ap.parse_args(argv)
     rows = []
     for spec in args.recordings:
@@ -99,9 +102,10 @@ def main(argv=None):
         rec = load_file(path)
         act = policy_actor(policy)
         surrol = rec["success"][:, -1].astype(bool)
-        same_starts = run_ours(task, act, starts=starts_of(rec))
-        own = run_ours(task, act, seed=args.seed, episodes=len(surrol))
+        same_starts = run_ours(task, act, starts=starts_of(rec), scene_version=args.scene_version)
+        own = run_ours(task, act, seed=args.seed, episodes=len(surrol), scene_version=args.scene_version)
         row = {"task": task, "kind": kind, "policy": policy, "episodes": int(len(surrol)),
+               "scene_version": args.scene_version,
                "surrol": float(surrol.mean()), "ours_same_starts": float(np.mean(same_starts)),
                "ours_own_draws": float(np.mean(own)),
                "episode_agreement": float(np.mean(surrol == np.array(same_starts)))}

@@ -223,6 +223,25 @@ def an_episode_started_from_its_own_start_is_the_same_episode():
 
 
 @test
+def scene_version_5_replays_its_own_start_and_unknown_versions_are_refused():
+    # The servoed tool (docs/scenes.md, scene version 5) behind the same interface.
+    env = acssil.surrol.SurrolEnv("needle-pick", scene_version=5)
+    env.seed(3)
+    first = env.reset()
+    start = env.start()
+    steps = [env.step(env.get_oracle_action(first))[0]["observation"] for _ in range(1)]
+    again = env.reset_to(start)
+    assert np.array_equal(again["observation"], first["observation"])
+    assert np.array_equal(env.step(env.get_oracle_action(again))[0]["observation"], steps[0])
+    assert env._env.scene_version == 5 and acssil.surrol.SurrolEnv("needle-pick")._env.scene_version == 4
+    try:
+        acssil.surrol.SurrolEnv("needle-pick", scene_version=3)
+        raise AssertionError("scene version 3 was built")
+    except ValueError as e:
+        assert "scene version 3 cannot be built" in str(e), str(e)
+
+
+@test
 def a_start_the_scene_cannot_hold_is_refused_and_the_episode_kept():
     env = gym.make("NeedlePick-v0")
     env.seed(2)

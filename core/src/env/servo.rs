@@ -10,7 +10,8 @@
 //!   `POSITION_CONTROL` with its default position gain 0.1 and force 1e5: each 1/240 s
 //!   sub-step closes a tenth of the remaining error, and nothing in these tasks pushes back.
 //!   Ours: a heavy dynamic body whose velocity is set each sub-step to close the same share
-//!   of its remaining error, so a support or the other arm stops it;
+//!   of its remaining error, pushed back only through its fingers (on PegTransfer's board
+//!   they are forced past their limits and the wrist goes on down, where SurRoL's stops);
 //! - each finger (links 6, 7) is a revolute joint, limits ±1.0 rad, driven by the same
 //!   servo law with force 2 (`Psm.move_jaw`), mass 0.02, a box 0.009 along the opening by
 //!   0.007 along the hinge by 0.051 from the hinge to the tip, whose inner face closed sits
@@ -32,7 +33,8 @@ use super::wrap_angle;
 /// wire slip out of a friction grasp before its weld: SurRoL's oracle, replayed from its own
 /// starts, lifted the needle in 10 of 50 NeedlePick episodes with 8, 48 with 16, 50 with 24.
 pub const SERVO_SUBSTEPS: usize = 24;
-/// Settling after a reset: SurRoL's `step(0.25)`, 60 of its sub-steps.
+/// Settling after a reset (0.083 s): a recorded start is SurRoL's after its own settle
+/// (`step(0.25)`), so this only lets the fingers and the weld take up their contacts.
 pub const SERVO_SETTLE_SUBSTEPS: usize = 10;
 /// A finger touches the object when a contact point of theirs is closer than this: rapier's
 /// prediction distance (0.02 x `length_unit`), as pybullet reports the points of its last
@@ -56,7 +58,8 @@ pub const FINGER_LENGTH: f32 = 0.051;
 /// How far a closed finger's inner face reaches past the tool's centre line.
 pub const FINGER_INSET: f32 = 0.001;
 /// Our wrist's mass: heavy enough that the objects (0.01-0.05) and the finger reactions do
-/// not slow it (SurRoL's arm servos have force 1e5); supports, being fixed, still stop it.
+/// not slow it (SurRoL's arm servos have force 1e5). At 0.1 (SurRoL's link 5 alone) the
+/// GauzeRetrieve expert failed every episode; at 1-3 the board still did not stop it.
 pub const WRIST_MASS: f32 = 10.0;
 /// Gives the wrist the rotational inertia of the clevis box it stands for (about 0.01): with a
 /// ball of 0.01 the fingers' reactions turned PSM1 in NeedleRegrasp, and SurRoL's oracle
@@ -126,8 +129,8 @@ pub fn finger_collider(arm: usize, finger: usize) -> ColliderBuilder {
         .collision_groups(tool_groups(arm))
 }
 
-/// The revolute joint of a finger at half-angle `angle` (signed as the finger's rotation
-/// about the wrist's local z): hinged at the wrist origin, limited and driven as SurRoL's.
+/// A finger's revolute joint to the wrist, about the wrist's local z at its origin (the joint
+/// angle is the finger's signed rotation there), limited and driven as SurRoL's.
 pub fn finger_joint() -> RevoluteJointBuilder {
     RevoluteJointBuilder::new(Vec3::Z)
         .limits([-FINGER_LIMIT, FINGER_LIMIT])
