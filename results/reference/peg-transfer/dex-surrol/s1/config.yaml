@@ -1,0 +1,44 @@
+agent:
+  name: DEX
+  device: ${device}
+  discount: 0.99
+  reward_scale: 1
+  n_seed_steps: 1000
+  actor_lr: 0.001
+  critic_lr: 0.001
+  noise_eps: 0.1
+  aux_weight: 5
+  p_dist: 2
+  k: 5
+  soft_target_tau: 0.005
+  clip_obs: 200
+  norm_clip: 5
+  norm_eps: 0.01
+  hidden_dim: 256
+  sampler:
+    type: her_seq
+    strategy: future
+    k: 4
+  update_epoch: 40
+cwd: ${hydra:runtime.output_dir}
+n_train_steps: 150001
+n_eval: 10
+n_save: 9
+n_log: 100
+num_demo: 100
+n_seed_steps: ${agent.n_seed_steps}
+replay_buffer_capacity: 100000
+batch_size: 128
+device: cpu
+seed: 1
+task: PegTransfer-v0
+postfix: null
+dont_save: false
+n_eval_episodes: 20
+use_wb: false
+project_name: dex
+entity_name: thuang22
+mpi:
+  rank: null
+  is_chef: null
+  num_workers: null

@@ -1,0 +1,7 @@
+- task=PegTransfer-v0
+- agent=dex
+- device=cpu
+- use_wb=False
+- n_train_steps=150001
+- seed=1
+- n_save=9
