@@ -1,12 +1,16 @@
 //! The scripted experts succeed at the final step in >= 97% of 200 episodes per task, on
-//! seeds they were never tuned on (tuning used seeds 0..100 and 5000..5200).
+//! seeds they were never tuned on (tuning used seeds 0..100 and 5000..5200), in the default
+//! scene version and in version 5 (the servoed tool).
 
 use acssil_core::env::expert::Expert;
 use acssil_core::env::{Env, Task, MAX_STEPS};
 
 fn success_rate(task: Task, seeds: std::ops::Range<u64>) -> f64 {
+    success_rate_in(Env::new(task), seeds)
+}
+
+fn success_rate_in(mut env: Env, seeds: std::ops::Range<u64>) -> f64 {
     let n = seeds.end - seeds.start;
-    let mut env = Env::new(task);
     let mut wins = 0;
     for seed in seeds {
         let mut obs = env.reset(seed);
@@ -44,4 +48,12 @@ fn peg_transfer_expert() {
 fn needle_regrasp_expert() {
     let r = success_rate(Task::NeedleRegrasp, 900_000..900_200);
     assert!(r >= 0.97, "{r}");
+}
+
+#[test]
+fn every_expert_succeeds_on_scene_version_5() {
+    for task in Task::ALL {
+        let r = success_rate_in(Env::with_version(task, 5).unwrap(), 900_000..900_200);
+        assert!(r >= 0.97, "{task}: {r} on scene version 5");
+    }
 }

@@ -1,34 +1,8 @@
 //! Scene version 5's servoed tool (`env::servo`): it behaves where it meets the scene as
-//! SurRoL's measured tool does, the experts still succeed, and it is reproducible.
+//! SurRoL's measured tool does, and it is reproducible (its experts: `experts.rs`).
 
 use acssil_core::env::expert::Expert;
 use acssil_core::env::{Env, EnvError, Task, MAX_STEPS};
-
-fn expert_success(task: Task, seeds: std::ops::Range<u64>) -> f64 {
-    let n = seeds.end - seeds.start;
-    let mut env = Env::with_version(task, 5).unwrap();
-    let mut wins = 0;
-    for seed in seeds {
-        let mut obs = env.reset(seed);
-        let mut expert = Expert::new(&env).unwrap();
-        let mut last = false;
-        for _ in 0..MAX_STEPS {
-            let s = env.step(&expert.act(&obs)).unwrap();
-            last = s.success;
-            obs = s.obs;
-        }
-        wins += last as u64;
-    }
-    wins as f64 / n as f64
-}
-
-#[test]
-fn the_experts_succeed_with_the_servoed_tool() {
-    for task in Task::ALL {
-        let rate = expert_success(task, 300..350);
-        assert!(rate >= 0.96, "{task}: expert success {rate} on scene version 5");
-    }
-}
 
 /// Open jaws driven straight down beside the object for 12 steps: the wrist's lowest height
 /// and the largest jaw reading on the way.
