@@ -176,6 +176,15 @@ pub fn angular_velocity(from: Quat, to: Quat, dt: f32) -> Vec3 {
     v / s * (2.0 * libm::atan2f(s, d.w) / dt)
 }
 
+/// Finger 0 turns +half about the hinge, finger 1 -half (as `gripper::tool_poses` poses them).
+fn finger_sign(i: usize) -> f32 {
+    if i == 0 {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
 impl Psm {
     /// Sets the servos for the next sub-step of `dt`: the wrist's velocity closes `share` of
     /// its remaining error to this step's target pose, each finger's motor `share` of its own
@@ -189,8 +198,7 @@ impl Psm {
         let target = Psm::rotation_for(self.mode, wrap_angle(self.from_angle + self.delta_angle));
         body.set_angvel(share * angular_velocity(rot, target, dt), true);
         for (i, joint) in joints.into_iter().enumerate() {
-            // Finger 0 turns +half about the hinge, finger 1 -half.
-            let sign = if i == 0 { 1.0 } else { -1.0 };
+            let sign = finger_sign(i);
             let goal = if hold_jaw {
                 self.half[i]
             } else if self.closing {
@@ -223,7 +231,7 @@ impl Psm {
             RotMode::Pitch { .. } => libm::atan2f(-x.z, libm::hypotf(x.x, x.y)),
         };
         for i in 0..2 {
-            let sign = if i == 0 { 1.0 } else { -1.0 };
+            let sign = finger_sign(i);
             let relative = rot.inverse() * *world.bodies[self.fingers[i]].rotation();
             self.half[i] = sign * twist_angle(relative, Vec3::Z);
             self.touching[i] = world.narrow_phase.contact_pair(self.finger_colliders[i], object).is_some_and(|pair| {
